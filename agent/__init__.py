@@ -1,0 +1,1 @@
+"""voronav agent: one robot's brain (lattice, planner, BVC, replanning, corridor client)."""

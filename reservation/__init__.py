@@ -1,0 +1,1 @@
+"""voronav reservation: the corridor reservation table and its service."""

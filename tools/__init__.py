@@ -1,0 +1,1 @@
+"""voronav tools: CLI orchestrator, plots, benchmarks, experiments."""

@@ -1,0 +1,1 @@
+"""voronav world: map, geometry, scenarios, corridors; shared by every process."""
