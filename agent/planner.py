@@ -1,0 +1,220 @@
+"""The lattice planner: cost-to-go from a goal to every state, and timed paths extracted from it.
+
+The paper plans with SBPL's AD*, which searches backward from the goal so that the robot's own motion keeps the
+search valid. We take that to its end: one backward Dijkstra from the goal over the reversed lattice gives the
+cost-to-go of every state, so "the n paths to the goal through each successor" of Algorithm 2 are lookups plus a
+descent along the Dijkstra tree. Temporary obstacles (a corridor reserved the other way, Case 3) are handled by
+recomputing with the blocked states' edges removed; results are cached per (goal, blocked set).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from agent.lattice import Lattice
+from agent.primitives import NUM_HEADINGS
+from world.errors import PlanningError
+
+
+@dataclass(frozen=True)
+class CostToGo:
+    """Cost-to-go (seconds of travel) from every state to a goal, and each state's next state on its best path."""
+
+    goal: tuple[float, float]
+    goal_states: np.ndarray
+    cost: np.ndarray  # float64 [n_states], inf where the goal cannot be reached
+    next_state: np.ndarray  # int32 [n_states], -9999 at goal states and unreachable ones
+    blocked_key: tuple = ()
+
+    def reachable(self, s: int) -> bool:
+        return bool(np.isfinite(self.cost[s]))
+
+
+@dataclass(frozen=True)
+class Path:
+    """A dense timed path: poses (x, y, θ), arc length s (m) and time t (s) at each sample, plus lattice states."""
+
+    states: np.ndarray  # lattice states visited, first = start
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    s: np.ndarray
+    t: np.ndarray
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1]) if self.s.size else 0.0
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1]) if self.t.size else 0.0
+
+    @property
+    def poses(self) -> np.ndarray:
+        return np.stack([self.x, self.y, self.theta], axis=1)
+
+    def pose_at_time(self, t: float) -> np.ndarray:
+        """Interpolated (x, y, θ) at time t from the path's start (clamped to its ends)."""
+        i = int(np.clip(np.searchsorted(self.t, t), 1, max(1, self.t.size - 1)))
+        if self.t.size == 1:
+            return self.poses[0]
+        t0, t1 = self.t[i - 1], self.t[i]
+        w = 0.0 if t1 <= t0 else float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
+        dth = np.angle(np.exp(1j * (self.theta[i] - self.theta[i - 1])))
+        return np.array([self.x[i - 1] + w * (self.x[i] - self.x[i - 1]),
+                         self.y[i - 1] + w * (self.y[i] - self.y[i - 1]),
+                         self.theta[i - 1] + w * dth])
+
+    @staticmethod
+    def concatenate(parts: list["Path"]) -> "Path":
+        """Join paths end to start (each next part starting where the previous ended)."""
+        parts = [p for p in parts if p.x.size]
+        if not parts:
+            raise PlanningError("cannot join an empty list of paths")
+        xs, ys, ths, ss, ts, st = [parts[0].x], [parts[0].y], [parts[0].theta], [parts[0].s], [parts[0].t], \
+            [parts[0].states]
+        s_off, t_off = parts[0].length, parts[0].duration
+        for p in parts[1:]:
+            xs.append(p.x[1:])
+            ys.append(p.y[1:])
+            ths.append(p.theta[1:])
+            ss.append(p.s[1:] + s_off)
+            ts.append(p.t[1:] + t_off)
+            st.append(p.states[1:])
+            s_off += p.length
+            t_off += p.duration
+        return Path(np.concatenate(st), np.concatenate(xs), np.concatenate(ys), np.concatenate(ths),
+                    np.concatenate(ss), np.concatenate(ts))
+
+
+class Planner:
+    """Cost-to-go queries and path extraction over one lattice; a small LRU cache of cost-to-go fields."""
+
+    def __init__(self, lattice: Lattice, cache_size: int = 8) -> None:
+        self.lattice = lattice
+        self._cache: OrderedDict[tuple, CostToGo] = OrderedDict()
+        self._cache_size = cache_size
+        self._prim_xy = [(p.samples, p.length, p.cost) for p in lattice.primitives.primitives]
+
+    # ---------------------------------------------------------------- cost-to-go
+    def cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None
+                   ) -> CostToGo:
+        """Backward Dijkstra from the goal's lattice states; ``blocked`` is a tuple of shapely geometries whose
+        states are temporary obstacles (no edge enters or leaves them)."""
+        key = (round(goal_xy[0], 6), round(goal_xy[1], 6), tolerance, tuple(g.wkb for g in blocked))
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        lat = self.lattice
+        goals = lat.goal_states(goal_xy[0], goal_xy[1], tolerance)
+        if goals.size == 0:
+            raise PlanningError(f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not on a free lattice point")
+        graph = lat.reverse_graph if not blocked else self._masked_reverse(blocked)
+        dist, pred = dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
+        ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist, pred.astype(np.int32), key[3])
+        self._cache[key] = ctg
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return ctg
+
+    def blocked_states(self, blocked: tuple) -> np.ndarray:
+        """Bool mask over states whose lattice point lies inside any blocked geometry."""
+        lat = self.lattice
+        res = lat.resolution
+        xmin, ymin = lat.world.bounds[0], lat.world.bounds[1]
+        mask_cells = np.zeros(lat.nx * lat.ny, bool)
+        for geom in blocked:
+            gx0, gy0, gx1, gy1 = geom.bounds
+            ix0, ix1 = max(0, int(np.floor((gx0 - xmin) / res))), min(lat.nx - 1, int(np.ceil((gx1 - xmin) / res)))
+            iy0, iy1 = max(0, int(np.floor((gy0 - ymin) / res))), min(lat.ny - 1, int(np.ceil((gy1 - ymin) / res)))
+            if ix1 < ix0 or iy1 < iy0:
+                continue
+            ixs, iys = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1))
+            inside = shapely.intersects_xy(geom, xmin + ixs * res, ymin + iys * res)
+            mask_cells[(iys[inside] * lat.nx + ixs[inside])] = True
+        return np.repeat(mask_cells, NUM_HEADINGS)
+
+    def _masked_reverse(self, blocked: tuple) -> csr_matrix:
+        lat = self.lattice
+        mask = self.blocked_states(blocked)
+        rows = np.repeat(np.arange(lat.n_states, dtype=np.int64), np.diff(lat.rev_indptr))
+        keep = ~(mask[rows] | mask[lat.rev_indices])
+        indptr = np.zeros(lat.n_states + 1, np.int64)
+        np.cumsum(np.bincount(rows[keep], minlength=lat.n_states), out=indptr[1:])
+        n = lat.n_states
+        return csr_matrix((np.asarray(lat.rev_cost)[keep], np.asarray(lat.rev_indices)[keep], indptr.astype(np.int32)),
+                          shape=(n, n))
+
+    # ---------------------------------------------------------------- successors
+    def successor_costs(self, s: int, ctg: CostToGo) -> tuple[np.ndarray, np.ndarray]:
+        """For each edge leaving s: (target state, edge cost + cost-to-go of the target)."""
+        lat = self.lattice
+        a, b = lat.fwd_indptr[s], lat.fwd_indptr[s + 1]
+        targets = lat.fwd_indices[a:b]
+        return targets, lat.fwd_cost[a:b] + ctg.cost[targets]
+
+    # ---------------------------------------------------------------- paths
+    def state_sequence(self, s: int, ctg: CostToGo, max_steps: int | None = None) -> list[int]:
+        """States from s to the goal following the Dijkstra tree; PlanningError when the goal is unreachable."""
+        if not np.isfinite(ctg.cost[s]):
+            raise PlanningError(f"goal {ctg.goal} is unreachable from state {s}")
+        seq = [int(s)]
+        nxt = ctg.next_state
+        limit = max_steps if max_steps is not None else self.lattice.n_states
+        while nxt[seq[-1]] >= 0 and len(seq) <= limit:
+            seq.append(int(nxt[seq[-1]]))
+        return seq
+
+    def path_from_states(self, states: list[int]) -> Path:
+        """The dense timed path along a sequence of lattice states joined by edges."""
+        lat = self.lattice
+        poses0 = lat.state_pose(np.asarray(states))
+        xs, ys, ths, ss, ts = [poses0[:1, 0]], [poses0[:1, 1]], [poses0[:1, 2]], [np.zeros(1)], [np.zeros(1)]
+        s_acc = 0.0
+        t_acc = 0.0
+        theta_prev = float(poses0[0, 2])
+        for i in range(len(states) - 1):
+            pid = lat.edge_primitive(states[i], states[i + 1])
+            samples, length, cost = self._prim_xy[pid]
+            x0, y0 = poses0[i, 0], poses0[i, 1]
+            seg = samples[1:]
+            d = np.hypot(np.diff(samples[:, 0]), np.diff(samples[:, 1]))
+            cum_s = np.cumsum(d)
+            if length > 1e-12:
+                frac = cum_s / cum_s[-1]
+            else:  # a turn in place: time follows the heading change
+                dth = np.abs(np.diff(samples[:, 2]))
+                frac = np.cumsum(dth) / max(dth.sum(), 1e-12)
+            # keep θ continuous across primitives
+            shift = theta_prev - samples[0, 2]
+            shift = np.round(shift / (2 * np.pi)) * 2 * np.pi
+            xs.append(x0 + seg[:, 0])
+            ys.append(y0 + seg[:, 1])
+            ths.append(seg[:, 2] + shift)
+            ss.append(s_acc + cum_s)
+            ts.append(t_acc + frac * cost)
+            s_acc += float(cum_s[-1]) if cum_s.size else 0.0
+            t_acc += cost
+            theta_prev = float(seg[-1, 2] + shift)
+        return Path(np.asarray(states, np.int64), np.concatenate(xs), np.concatenate(ys), np.concatenate(ths),
+                    np.concatenate(ss), np.concatenate(ts))
+
+    def extract_path(self, s: int, ctg: CostToGo) -> Path:
+        """The best path from state s to the goal as dense timed poses."""
+        return self.path_from_states(self.state_sequence(s, ctg))
+
+    def path_through(self, s: int, successor: int, ctg: CostToGo) -> Path:
+        """The path that takes the edge s -> successor and then the best path to the goal."""
+        return self.path_from_states([int(s)] + self.state_sequence(successor, ctg))
+
+    def plan(self, start: tuple[float, float, float], goal_xy: tuple[float, float], blocked: tuple = ()) -> Path:
+        """Convenience: the best path from a continuous start pose to a goal position."""
+        s = self.lattice.nearest_state(*start)
+        return self.extract_path(s, self.cost_to_go(goal_xy, blocked))

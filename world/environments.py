@@ -1,0 +1,124 @@
+"""Built-in environments: reconstructions of the paper's two warehouses, and the "rows" agent generator.
+
+The paper's figures are missing from its text, so ``env1`` and ``env2`` are rebuilt from what the text says: a
+warehouse with a band of shelving crossed by single-robot-wide passageways, two groups of robots in rows at the top
+and bottom that swap sides ("agents in the top rows move towards the bottom"). Sizes are calibrated so that the
+independent lattice paths average 37-41 m, like the paper's "AD* Planner" column (see ``voronav table``).
+
+- ``env1``: 24 m x 42 m, one 6 m band of shelving across the middle, five 1 m passageways.
+- ``env2``: 24 m x 42 m, two 4 m bands whose passageways are staggered (three above, two below), so every route
+  zig-zags through two passageways.
+
+A passageway is 1.0 m wide: a 0.6 m robot (radius 0.3) passes with 0.2 m to spare, two side by side (1.2 m) do not.
+Passageway centres sit on multiples of 0.5 m so that lattices of 0.25 m and 0.1 m both have a column of states on
+the centreline.
+"""
+
+from __future__ import annotations
+
+import math
+
+from shapely.geometry import Polygon, box
+
+from world.errors import ScenarioError
+from world.geometry import WorldMap
+
+BUILTIN_NAMES = ("env1", "env2")
+DEFAULT_AGENTS = 20
+DEFAULT_SPACING = 4.0
+
+PASSAGE_WIDTH = 1.0
+WIDTH = 24.0
+HEIGHT = 42.0
+
+# The rows generator: robots per row, horizontal spacing between robots of a row, margin from the map's edge.
+PER_ROW = 8
+ROW_PITCH = 2.5
+EDGE_MARGIN = 2.0
+
+
+def _band(y0: float, y1: float, passage_centres: list[float], width: float = WIDTH) -> list[Polygon]:
+    """Shelving blocks filling y in [y0, y1] across the map, leaving a passageway at each centre."""
+    blocks: list[Polygon] = []
+    x = 0.0
+    for cx in sorted(passage_centres):
+        left = cx - PASSAGE_WIDTH / 2
+        if left > x:
+            blocks.append(box(x, y0, left, y1))
+        x = cx + PASSAGE_WIDTH / 2
+    if x < width:
+        blocks.append(box(x, y0, width, y1))
+    return blocks
+
+
+def env1_map() -> WorldMap:
+    """The paper's environment 1: one band of shelving with five passageways."""
+    mid = HEIGHT / 2
+    obstacles = _band(mid - 3.0, mid + 3.0, [3.0, 7.5, 12.0, 16.5, 21.0])
+    return WorldMap((0.0, 0.0, WIDTH, HEIGHT), tuple(obstacles), name="env1")
+
+
+def env2_map() -> WorldMap:
+    """The paper's environment 2: two bands with staggered passageways."""
+    mid = HEIGHT / 2
+    upper = _band(mid + 2.0, mid + 6.0, [4.0, 12.0, 20.0])
+    lower = _band(mid - 6.0, mid - 2.0, [8.0, 16.0])
+    return WorldMap((0.0, 0.0, WIDTH, HEIGHT), tuple(upper + lower), name="env2")
+
+
+def builtin_map(name: str) -> WorldMap:
+    """The map of a built-in environment by name."""
+    if name == "env1":
+        return env1_map()
+    if name == "env2":
+        return env2_map()
+    raise ScenarioError(f"unknown built-in environment {name!r}; known: {', '.join(BUILTIN_NAMES)}", key="map.builtin")
+
+
+Pose = tuple[float, float, float]
+
+
+def rows_agents(world_map: WorldMap, count: int, spacing: float) -> list[tuple[Pose, Pose]]:
+    """Two groups in rows at the top and bottom of the map that swap sides.
+
+    Agents alternate between the top group and the bottom group. Each group fills rows of up to ``PER_ROW`` robots
+    ``ROW_PITCH`` apart, centred horizontally; rows are ``spacing`` apart vertically (the paper's "vertical agent
+    spacing"), starting ``EDGE_MARGIN`` from the top (bottom) edge. Each goal is the start reflected through the
+    map's centre, so every robot crosses the shelving and the two groups' streams meet in the passageways.
+    """
+    if count < 1:
+        raise ScenarioError(f"agent count must be at least 1, got {count}", key="agents.count")
+    if not spacing > 0:
+        raise ScenarioError(f"spacing must be positive, got {spacing}", key="agents.spacing")
+    xmin, ymin, xmax, ymax = world_map.bounds
+    cx = (xmin + xmax) / 2
+    cy = (ymin + ymax) / 2
+    n_top = count - count // 2
+    n_bottom = count // 2
+    out: list[tuple[Pose, Pose]] = []
+    slots = {True: _group_slots(n_top), False: _group_slots(n_bottom)}
+    taken = {True: 0, False: 0}
+    for a in range(count):
+        top = a % 2 == 0
+        row, offset = slots[top][taken[top]]
+        taken[top] += 1
+        x = cx + offset
+        if top:
+            y = ymax - EDGE_MARGIN - row * spacing
+            heading = -math.pi / 2
+        else:
+            y = ymin + EDGE_MARGIN + row * spacing
+            heading = math.pi / 2
+        gx, gy = 2 * cx - x, 2 * cy - y
+        out.append(((x, y, heading), (gx, gy, heading)))
+    return out
+
+
+def _group_slots(n: int) -> list[tuple[int, float]]:
+    """(row, horizontal offset from the centre) for the n robots of one group."""
+    slots: list[tuple[int, float]] = []
+    for row in range(math.ceil(n / PER_ROW)):
+        in_row = min(PER_ROW, n - row * PER_ROW)
+        for c in range(in_row):
+            slots.append((row, (c - (in_row - 1) / 2) * ROW_PITCH))
+    return slots

@@ -1,0 +1,206 @@
+"""The map every process shares: rectangular bounds, obstacle polygons, exact collision queries, and rasters.
+
+Conventions: metres, x to the right, y up, angles in radians counter-clockwise from +x. A raster of resolution
+``res`` over bounds ``(xmin, ymin, xmax, ymax)`` has ``ny x nx`` cells; cell ``[i, j]`` (row i, column j) has its
+centre at ``(xmin + (j + 0.5) res, ymin + (i + 0.5) res)``. Everything outside the bounds counts as blocked.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import shapely
+from scipy import ndimage
+from shapely.geometry import LineString, Polygon, box
+from shapely.ops import unary_union
+
+from world.errors import ScenarioError
+
+
+@dataclass(frozen=True)
+class ClearanceGrid:
+    """Occupancy and clearance (distance to the nearest blocked point, metres) rasterized at ``resolution``."""
+
+    origin: tuple[float, float]
+    resolution: float
+    occupied: np.ndarray  # bool [ny, nx]
+    clearance: np.ndarray  # float32 [ny, nx], 0 inside obstacles
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupied.shape  # type: ignore[return-value]
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """x and y of every cell centre as two [ny, nx] arrays."""
+        ny, nx = self.shape
+        xs = self.origin[0] + (np.arange(nx) + 0.5) * self.resolution
+        ys = self.origin[1] + (np.arange(ny) + 0.5) * self.resolution
+        return np.meshgrid(xs, ys)
+
+    def cell_of(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column of the cell holding each point (unclipped: may be outside the grid)."""
+        j = np.floor((np.asarray(x) - self.origin[0]) / self.resolution).astype(np.int64)
+        i = np.floor((np.asarray(y) - self.origin[1]) / self.resolution).astype(np.int64)
+        return i, j
+
+    def lookup(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        """Clearance at points, bilinear between cell centres; 0 outside the grid."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        ny, nx = self.shape
+        fx = (x - self.origin[0]) / self.resolution - 0.5
+        fy = (y - self.origin[1]) / self.resolution - 0.5
+        outside = (fx < -0.5) | (fy < -0.5) | (fx > nx - 0.5) | (fy > ny - 0.5)
+        fx = np.clip(fx, 0.0, nx - 1.0)
+        fy = np.clip(fy, 0.0, ny - 1.0)
+        j0 = np.minimum(np.floor(fx).astype(np.int64), nx - 2 if nx > 1 else 0)
+        i0 = np.minimum(np.floor(fy).astype(np.int64), ny - 2 if ny > 1 else 0)
+        j1 = np.minimum(j0 + 1, nx - 1)
+        i1 = np.minimum(i0 + 1, ny - 1)
+        tx = fx - j0
+        ty = fy - i0
+        c = self.clearance
+        val = (c[i0, j0] * (1 - tx) * (1 - ty) + c[i0, j1] * tx * (1 - ty)
+               + c[i1, j0] * (1 - tx) * ty + c[i1, j1] * tx * ty)
+        return np.where(outside, 0.0, val)
+
+
+@dataclass(frozen=True)
+class WorldMap:
+    """Rectangular bounds and obstacle polygons. Immutable; rasters and exact queries are cached."""
+
+    bounds: tuple[float, float, float, float]
+    obstacles: tuple[Polygon, ...] = field(default_factory=tuple)
+    name: str = "map"
+
+    def __post_init__(self) -> None:
+        xmin, ymin, xmax, ymax = self.bounds
+        if not (xmax > xmin and ymax > ymin):
+            raise ScenarioError(f"map bounds must have xmax > xmin and ymax > ymin, got {self.bounds}", key="map.bounds")
+        for k, poly in enumerate(self.obstacles):
+            if not isinstance(poly, Polygon) or poly.is_empty or not poly.is_valid or poly.area <= 0:
+                raise ScenarioError(f"obstacle {k} is not a valid polygon with positive area", key="map.obstacles")
+
+    # ----------------------------------------------------------------- exact geometry
+    @property
+    def width(self) -> float:
+        return self.bounds[2] - self.bounds[0]
+
+    @property
+    def height(self) -> float:
+        return self.bounds[3] - self.bounds[1]
+
+    @cached_property
+    def boundary_box(self) -> Polygon:
+        return box(*self.bounds)
+
+    @cached_property
+    def blocked(self):
+        """Obstacles plus the outside of the bounds' boundary line, as one geometry for distance queries."""
+        return unary_union([*self.obstacles, self.boundary_box.exterior])
+
+    @cached_property
+    def obstacle_union(self):
+        return unary_union(list(self.obstacles)) if self.obstacles else Polygon()
+
+    @cached_property
+    def free_space(self):
+        """The free region: bounds minus obstacles."""
+        return self.boundary_box.difference(self.obstacle_union)
+
+    @cached_property
+    def _prepared(self):
+        geom = self.obstacle_union
+        shapely.prepare(geom)
+        blocked = self.blocked
+        shapely.prepare(blocked)
+        return geom, blocked
+
+    def inside_bounds(self, x, y) -> np.ndarray:
+        xmin, ymin, xmax, ymax = self.bounds
+        x = np.asarray(x)
+        y = np.asarray(y)
+        return (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+
+    def distance_to_obstacles(self, x, y) -> np.ndarray:
+        """Exact distance from points to the nearest obstacle or bounds edge; 0 inside obstacles or outside."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        obst, blocked = self._prepared
+        pts = shapely.points(x, y)
+        d = shapely.distance(blocked, pts)
+        inside = shapely.contains_xy(obst, x, y) if not obst.is_empty else np.zeros(np.shape(x), bool)
+        return np.where(inside | ~self.inside_bounds(x, y), 0.0, d)
+
+    def point_in_collision(self, x, y) -> np.ndarray:
+        """True where a point is inside an obstacle or outside the bounds."""
+        return self.distance_to_obstacles(x, y) <= 0.0
+
+    def disk_in_collision(self, x, y, radius: float) -> np.ndarray:
+        """True where a disk of ``radius`` centred at the point touches an obstacle or leaves the bounds."""
+        return self.distance_to_obstacles(x, y) < radius
+
+    def segment_in_collision(self, a: tuple[float, float], b: tuple[float, float], radius: float = 0.0) -> bool:
+        """True if a disk of ``radius`` swept from a to b touches an obstacle or leaves the bounds."""
+        obst, blocked = self._prepared
+        if a[0] == b[0] and a[1] == b[1]:
+            return bool(self.disk_in_collision(a[0], a[1], radius))
+        seg = LineString([a, b])
+        if not obst.is_empty and obst.intersects(seg):
+            return True
+        if not self.boundary_box.contains(seg):
+            return True
+        return bool(blocked.distance(seg) < radius)
+
+    # ----------------------------------------------------------------- rasters
+    def rasterize(self, resolution: float) -> ClearanceGrid:
+        """Occupancy (cell centre inside an obstacle) and clearance (exact at blocked cells' edges, EDT between)."""
+        if resolution <= 0:
+            raise ScenarioError(f"raster resolution must be positive, got {resolution}")
+        return _rasterize(self, float(resolution))
+
+    def digest(self) -> str:
+        """A stable hash of bounds and obstacles, for cache keys."""
+        h = hashlib.sha256()
+        h.update(np.asarray(self.bounds, dtype=np.float64).tobytes())
+        for poly in self.obstacles:
+            h.update(np.asarray(poly.exterior.coords, dtype=np.float64).round(9).tobytes())
+            for ring in poly.interiors:
+                h.update(b"hole")
+                h.update(np.asarray(ring.coords, dtype=np.float64).round(9).tobytes())
+        return h.hexdigest()[:16]
+
+
+def _rasterize(world: WorldMap, res: float) -> ClearanceGrid:
+    xmin, ymin, xmax, ymax = world.bounds
+    nx = max(1, int(round((xmax - xmin) / res)))
+    ny = max(1, int(round((ymax - ymin) / res)))
+    grid = ClearanceGrid((xmin, ymin), res, np.zeros((ny, nx), bool), np.zeros((ny, nx), np.float32))
+    xs, ys = grid.cell_centres()
+    obst = world.obstacle_union
+    occupied = shapely.contains_xy(obst, xs, ys) if not obst.is_empty else np.zeros((ny, nx), bool)
+    # Distance transform on a grid padded with a ring of blocked cells (outside the bounds is blocked).
+    # EDT measures centre-to-centre; the nearest blocked point lies about half a cell closer.
+    padded = np.ones((ny + 2, nx + 2), bool)
+    padded[1:-1, 1:-1] = ~occupied
+    edt = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * res
+    clearance = np.maximum(edt - 0.5 * res, 0.0)
+    clearance[occupied] = 0.0
+    return ClearanceGrid((xmin, ymin), res, occupied, clearance.astype(np.float32))
+
+
+def polygon_from_coords(coords, *, key: str, source: str | None = None) -> Polygon:
+    """A validated polygon from a list of [x, y] pairs; ScenarioError naming ``key`` otherwise."""
+    try:
+        pts = [(float(p[0]), float(p[1])) for p in coords]
+    except (TypeError, ValueError, IndexError):
+        raise ScenarioError("a polygon must be a list of [x, y] number pairs", source=source, key=key) from None
+    if len(pts) < 3:
+        raise ScenarioError(f"a polygon needs at least 3 vertices, got {len(pts)}", source=source, key=key)
+    poly = Polygon(pts)
+    if not poly.is_valid or poly.area <= 0:
+        raise ScenarioError("polygon is self-intersecting or has zero area", source=source, key=key)
+    return poly
