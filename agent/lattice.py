@@ -186,7 +186,7 @@ def build_lattice(world: WorldMap, primitives: PrimitiveSet, robot_radius: float
         try:
             return _load(folder, world, primitives, robot_radius, margin, key)
         except (OSError, ValueError, KeyError):
-            pass  # a damaged cache entry is rebuilt below
+            shutil.rmtree(folder, ignore_errors=True)  # a damaged cache entry: rebuilt below
     arrays, nx, ny = _build_arrays(world, primitives, robot_radius, margin)
     if use_cache:
         _store(folder, arrays, nx, ny, key)

@@ -100,7 +100,7 @@ class Planner:
         self.lattice = lattice
         self._cache: OrderedDict[tuple, CostToGo] = OrderedDict()
         self._cache_size = cache_size
-        self._prim_xy = [(p.samples, p.length, p.cost) for p in lattice.primitives.primitives]
+        self._pieces = self._build_pieces()
 
     # ---------------------------------------------------------------- cost-to-go
     def cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None
@@ -117,7 +117,7 @@ class Planner:
         if goals.size == 0:
             raise PlanningError(f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not on a free lattice point")
         graph = lat.reverse_graph if not blocked else self._masked_reverse(blocked)
-        dist, pred = dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
+        dist, pred, _ = dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
         ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist, pred.astype(np.int32), key[3])
         self._cache[key] = ctg
         if len(self._cache) > self._cache_size:
@@ -175,36 +175,49 @@ class Planner:
     def path_from_states(self, states: list[int]) -> Path:
         """The dense timed path along a sequence of lattice states joined by edges."""
         lat = self.lattice
-        poses0 = lat.state_pose(np.asarray(states))
-        xs, ys, ths, ss, ts = [poses0[:1, 0]], [poses0[:1, 1]], [poses0[:1, 2]], [np.zeros(1)], [np.zeros(1)]
-        s_acc = 0.0
-        t_acc = 0.0
-        theta_prev = float(poses0[0, 2])
-        for i in range(len(states) - 1):
-            pid = lat.edge_primitive(states[i], states[i + 1])
-            samples, length, cost = self._prim_xy[pid]
-            x0, y0 = poses0[i, 0], poses0[i, 1]
-            seg = samples[1:]
-            d = np.hypot(np.diff(samples[:, 0]), np.diff(samples[:, 1]))
+        seq = np.asarray(states, np.int64)
+        poses0 = lat.state_pose(seq)
+        ix, iy, k = lat.state_cell(seq)
+        keys = zip(k[:-1].tolist(), np.diff(ix).tolist(), np.diff(iy).tolist(), k[1:].tolist())
+        try:
+            pieces = [self._pieces[key] for key in keys]
+        except KeyError as exc:
+            raise PlanningError(f"states {states} are not joined by lattice edges: no primitive {exc}") from None
+        if not pieces:
+            return Path(seq, poses0[:, 0].copy(), poses0[:, 1].copy(), poses0[:, 2].copy(), np.zeros(1),
+                        np.zeros(1))
+        counts = np.fromiter((pc[0].shape[0] for pc in pieces), np.int64, len(pieces))
+        seg = np.concatenate([pc[0] for pc in pieces])
+        s_rel = np.concatenate([pc[1] for pc in pieces])
+        t_rel = np.concatenate([pc[2] for pc in pieces])
+        lengths = np.fromiter((pc[3] for pc in pieces), np.float64, len(pieces))
+        costs = np.fromiter((pc[4] for pc in pieces), np.float64, len(pieces))
+        s_off = np.repeat(np.concatenate([[0.0], np.cumsum(lengths)[:-1]]), counts)
+        t_off = np.repeat(np.concatenate([[0.0], np.cumsum(costs)[:-1]]), counts)
+        x = np.concatenate([poses0[:1, 0], np.repeat(poses0[:-1, 0], counts) + seg[:, 0]])
+        y = np.concatenate([poses0[:1, 1], np.repeat(poses0[:-1, 1], counts) + seg[:, 1]])
+        theta = np.unwrap(np.concatenate([poses0[:1, 2], seg[:, 2]]))
+        return Path(seq, x, y, theta, np.concatenate([[0.0], s_off + s_rel]), np.concatenate([[0.0], t_off + t_rel]))
+
+    def _build_pieces(self) -> dict[tuple[int, int, int, int], tuple]:
+        """Per (start heading, dx, dy, end heading): the cheapest primitive's samples after its first, their arc
+        length and time from the primitive's start, its length and its cost."""
+        pieces: dict[tuple[int, int, int, int], tuple] = {}
+        for prim in self.lattice.primitives.primitives:
+            key = (prim.start_heading, prim.dx, prim.dy, prim.end_heading)
+            if key in pieces and pieces[key][4] <= prim.cost:
+                continue
+            smp = prim.samples
+            d = np.hypot(np.diff(smp[:, 0]), np.diff(smp[:, 1]))
             cum_s = np.cumsum(d)
-            if length > 1e-12:
+            if prim.length > 1e-12:
                 frac = cum_s / cum_s[-1]
             else:  # a turn in place: time follows the heading change
-                dth = np.abs(np.diff(samples[:, 2]))
-                frac = np.cumsum(dth) / max(dth.sum(), 1e-12)
-            # keep θ continuous across primitives
-            shift = theta_prev - samples[0, 2]
-            shift = np.round(shift / (2 * np.pi)) * 2 * np.pi
-            xs.append(x0 + seg[:, 0])
-            ys.append(y0 + seg[:, 1])
-            ths.append(seg[:, 2] + shift)
-            ss.append(s_acc + cum_s)
-            ts.append(t_acc + frac * cost)
-            s_acc += float(cum_s[-1]) if cum_s.size else 0.0
-            t_acc += cost
-            theta_prev = float(seg[-1, 2] + shift)
-        return Path(np.asarray(states, np.int64), np.concatenate(xs), np.concatenate(ys), np.concatenate(ths),
-                    np.concatenate(ss), np.concatenate(ts))
+                dth = np.abs(np.diff(smp[:, 2]))
+                frac = np.cumsum(dth) / max(float(dth.sum()), 1e-12)
+            pieces[key] = (smp[1:].copy(), cum_s, frac * prim.cost, float(cum_s[-1]) if cum_s.size else 0.0,
+                           float(prim.cost))
+        return pieces
 
     def extract_path(self, s: int, ctg: CostToGo) -> Path:
         """The best path from state s to the goal as dense timed poses."""

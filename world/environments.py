@@ -5,9 +5,13 @@ warehouse with a band of shelving crossed by single-robot-wide passageways, two 
 and bottom that swap sides ("agents in the top rows move towards the bottom"). Sizes are calibrated so that the
 independent lattice paths average 37-41 m, like the paper's "AD* Planner" column (see ``voronav table``).
 
-- ``env1``: 24 m x 42 m, one 6 m band of shelving across the middle, five 1 m passageways.
-- ``env2``: 24 m x 42 m, two 4 m bands whose passageways are staggered (three above, two below), so every route
-  zig-zags through two passageways.
+- ``env1``: 24 m x 43 m, one 6 m band of shelving across the middle, five 1 m passageways.
+- ``env2``: 24 m x 41.5 m, two 4 m bands whose passageways are staggered (three above, two below), so every
+  route zig-zags through two passageways.
+
+Heights and the rows generator's layout were tuned so that every row of the paper's Table I averages 37-41 m of
+independent lattice path (a test checks it). Each group's rows hold up to 10 robots 2 m apart, so up to 20 agents
+make one row per group and the vertical spacing matters from 21 agents on.
 
 A passageway is 1.0 m wide: a 0.6 m robot (radius 0.3) passes with 0.2 m to spare, two side by side (1.2 m) do not.
 Passageway centres sit on multiples of 0.5 m so that lattices of 0.25 m and 0.1 m both have a column of states on
@@ -29,11 +33,12 @@ DEFAULT_SPACING = 4.0
 
 PASSAGE_WIDTH = 1.0
 WIDTH = 24.0
-HEIGHT = 42.0
+ENV1_HEIGHT = 43.0
+ENV2_HEIGHT = 41.5
 
 # The rows generator: robots per row, horizontal spacing between robots of a row, margin from the map's edge.
-PER_ROW = 8
-ROW_PITCH = 2.5
+PER_ROW = 10
+ROW_PITCH = 2.0
 EDGE_MARGIN = 2.0
 
 
@@ -53,17 +58,17 @@ def _band(y0: float, y1: float, passage_centres: list[float], width: float = WID
 
 def env1_map() -> WorldMap:
     """The paper's environment 1: one band of shelving with five passageways."""
-    mid = HEIGHT / 2
+    mid = ENV1_HEIGHT / 2
     obstacles = _band(mid - 3.0, mid + 3.0, [3.0, 7.5, 12.0, 16.5, 21.0])
-    return WorldMap((0.0, 0.0, WIDTH, HEIGHT), tuple(obstacles), name="env1")
+    return WorldMap((0.0, 0.0, WIDTH, ENV1_HEIGHT), tuple(obstacles), name="env1")
 
 
 def env2_map() -> WorldMap:
     """The paper's environment 2: two bands with staggered passageways."""
-    mid = HEIGHT / 2
+    mid = ENV2_HEIGHT / 2
     upper = _band(mid + 2.0, mid + 6.0, [4.0, 12.0, 20.0])
     lower = _band(mid - 6.0, mid - 2.0, [8.0, 16.0])
-    return WorldMap((0.0, 0.0, WIDTH, HEIGHT), tuple(upper + lower), name="env2")
+    return WorldMap((0.0, 0.0, WIDTH, ENV2_HEIGHT), tuple(upper + lower), name="env2")
 
 
 def builtin_map(name: str) -> WorldMap:

@@ -184,7 +184,7 @@ def _rasterize(world: WorldMap, res: float) -> ClearanceGrid:
     occupied = shapely.contains_xy(obst, xs, ys) if not obst.is_empty else np.zeros((ny, nx), bool)
     # Distance transform on a grid padded with a ring of blocked cells (outside the bounds is blocked).
     # EDT measures centre-to-centre; the nearest blocked point lies about half a cell closer.
-    padded = np.ones((ny + 2, nx + 2), bool)
+    padded = np.zeros((ny + 2, nx + 2), bool)
     padded[1:-1, 1:-1] = ~occupied
     edt = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * res
     clearance = np.maximum(edt - 0.5 * res, 0.0)

@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+from shapely.geometry import box
+
+from agent.planner import Planner
+from world.corridors import detect_corridors
+from world.environments import builtin_map, rows_agents
+from world.errors import PlanningError
+
+R = 0.3
+R_MIN = 0.5
+
+
+def _check_path(world, path, goal):
+    steps = np.hypot(np.diff(path.x), np.diff(path.y))
+    assert steps.max() <= 0.05 + 1e-9  # continuous: no gaps between samples
+    assert np.all(np.diff(path.t) >= -1e-12) and np.all(np.diff(path.s) >= -1e-12)
+    np.testing.assert_allclose(path.s[1:] - path.s[:-1], steps, atol=1e-9)
+    moving = steps > 1e-9
+    curvature = np.abs(np.diff(path.theta))[moving] / steps[moving]
+    assert curvature.max() <= 1 / R_MIN * (1 + 1e-3)
+    assert np.abs(np.diff(path.theta)).max() <= 0.3  # no jumps in heading either
+    assert world.distance_to_obstacles(path.x, path.y).min() >= R  # collision-free
+    assert np.hypot(path.x[-1] - goal[0], path.y[-1] - goal[1]) <= 0.3 + 1e-9
+
+
+@pytest.mark.parametrize("env", ["env1", "env2"])
+def test_paths_are_collision_free_continuous_and_within_curvature(env, request):
+    lat = request.getfixturevalue(f"{env}_lattice")
+    world = builtin_map(env)
+    planner = Planner(lat)
+    for start, goal in rows_agents(world, 10, 4.0):
+        ctg = planner.cost_to_go(goal[:2], tolerance=0.3)
+        s = lat.nearest_state(*start)
+        path = planner.extract_path(s, ctg)
+        _check_path(world, path, goal)
+        assert path.duration == pytest.approx(ctg.cost[s])
+        assert path.states[0] == s and ctg.cost[path.states[-1]] == 0.0
+
+
+def test_bellman_successor_costs(env1_lattice):
+    planner = Planner(env1_lattice)
+    ctg = planner.cost_to_go((12.0, 2.0))
+    rng = np.random.default_rng(1)
+    finite = np.flatnonzero(np.isfinite(ctg.cost) & (ctg.cost > 0))
+    for s in rng.choice(finite, 200, replace=False):
+        targets, costs = planner.successor_costs(int(s), ctg)
+        assert costs.min() == pytest.approx(ctg.cost[s])  # cost-to-go is the best successor's
+        nxt = ctg.next_state[s]
+        assert nxt in targets
+        via = planner.path_through(int(s), int(targets[np.argmax(costs)]), ctg) if np.isfinite(costs.max()) else None
+        if via is not None:
+            assert via.duration == pytest.approx(costs.max())
+
+
+def test_blocked_corridors_reroute_and_can_disconnect(env1_lattice):
+    world = builtin_map("env1")
+    corridors = detect_corridors(world, R)
+    planner = Planner(env1_lattice)
+    start = env1_lattice.nearest_state(12.0, 40.0, -np.pi / 2)
+    free = planner.extract_path(start, planner.cost_to_go((12.0, 2.0)))
+    used = [c for c in corridors if any(c.contains(x, y) for x, y in zip(free.x[::5], free.y[::5]))]
+    assert len(used) == 1
+    blocked = (used[0].polygon,)
+    ctg = planner.cost_to_go((12.0, 2.0), blocked=blocked)
+    detour = planner.extract_path(start, ctg)
+    assert not any(used[0].contains(x, y) for x, y in zip(detour.x, detour.y))
+    assert detour.duration > free.duration
+    everything = tuple(c.polygon for c in corridors)
+    cut = planner.cost_to_go((12.0, 2.0), blocked=everything)
+    assert not np.isfinite(cut.cost[start])
+    with pytest.raises(PlanningError, match="unreachable"):
+        planner.extract_path(start, cut)
+
+
+def test_goal_off_lattice_is_an_error(env1_lattice):
+    with pytest.raises(PlanningError, match="not on a free lattice point"):
+        Planner(env1_lattice).cost_to_go((3.4, 21.0))  # inside the shelving
+    with pytest.raises(PlanningError):
+        Planner(env1_lattice).cost_to_go((100.0, 2.0))
+
+
+TABLE_ROWS = [("env1", 4.0, n) for n in (5, 10, 20, 30)] + [("env1", 2.0, n) for n in (20, 40, 60)] + \
+    [("env2", 4.0, n) for n in (5, 10, 20)] + [("env2", 2.0, n) for n in (20, 40)]
+
+
+def test_builtin_environments_are_calibrated_to_the_papers_path_lengths(env1_lattice, env2_lattice):
+    # the paper's "AD* Planner" column: independent paths average 37-41 m on every row of Table I
+    lattices = {"env1": env1_lattice, "env2": env2_lattice}
+    planners = {env: Planner(lat, cache_size=512) for env, lat in lattices.items()}
+    for env, spacing, n in TABLE_ROWS:
+        lat, planner = lattices[env], planners[env]
+        lengths = []
+        for start, goal in rows_agents(builtin_map(env), n, spacing):
+            path = planner.extract_path(lat.nearest_state(*start), planner.cost_to_go(goal[:2], tolerance=0.3))
+            lengths.append(path.length)
+        assert 37.0 <= np.mean(lengths) <= 41.0, (env, spacing, n, np.mean(lengths))

@@ -1,0 +1,37 @@
+"""Shared fixtures: a private lattice cache per test session, and the built-in maps' lattices."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    """Keep lattice caches out of the user's home: every session builds into its own folder."""
+    old = os.environ.get("VORONAV_CACHE")
+    os.environ["VORONAV_CACHE"] = str(tmp_path_factory.mktemp("voronav-cache"))
+    yield
+    if old is None:
+        os.environ.pop("VORONAV_CACHE", None)
+    else:
+        os.environ["VORONAV_CACHE"] = old
+
+
+@pytest.fixture(scope="session")
+def env1_lattice(_private_cache):
+    from agent.lattice import build_lattice
+    from agent.primitives import primitive_set
+    from world.environments import env1_map
+
+    return build_lattice(env1_map(), primitive_set(), 0.3, 0.05)
+
+
+@pytest.fixture(scope="session")
+def env2_lattice(_private_cache):
+    from agent.lattice import build_lattice
+    from agent.primitives import primitive_set
+    from world.environments import env2_map
+
+    return build_lattice(env2_map(), primitive_set(), 0.3, 0.05)
