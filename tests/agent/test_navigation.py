@@ -1,0 +1,30 @@
+import pytest
+
+from agent.navigation import check_reachable, scenario_lattice, unreachable_agents
+from world.errors import ScenarioError
+from world.scenario import scenario_from_dict
+
+# a room with a closed box in one corner: a goal inside the box is free space but unreachable
+ROOM = {
+    "name": "boxed",
+    "map": {"bounds": [0, 0, 10, 10],
+            "obstacles": [[[6, 6], [10, 6], [10, 6.5], [6.5, 6.5], [6.5, 10], [6, 10]]]},
+    "agents": {"list": [{"start": [1, 1, 0], "goal": [3, 8, 0]},
+                        {"start": [1, 3, 0], "goal": [8.5, 8.5, 0]}]},
+}
+
+
+def test_unreachable_goal_is_named():
+    sc = scenario_from_dict(ROOM, source="boxed.toml")
+    lat = scenario_lattice(sc)
+    assert [i for i, _ in unreachable_agents(sc, lat)] == [1]
+    with pytest.raises(ScenarioError) as err:
+        check_reachable(sc, lat)
+    msg = str(err.value)
+    assert "boxed.toml" in msg and "agents[1]" in msg and "unreachable" in msg
+
+
+def test_reachable_scenario_passes():
+    data = dict(ROOM, agents={"list": ROOM["agents"]["list"][:1]})
+    sc = scenario_from_dict(data, source="ok.toml")
+    check_reachable(sc, scenario_lattice(sc))
