@@ -63,3 +63,33 @@ def scenario_figure(world: WorldMap, corridors: tuple[Corridor, ...], starts, go
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def trajectory_figure(world: WorldMap, corridors: tuple[Corridor, ...], poses, radius: float, title: str,
+                      out: Path, *, collided=None, arrived=None) -> Path:
+    """Write a PNG of every robot's path (T, N, 3 poses) over the map, like the paper's trajectory figures: start
+    as a hollow disk, end as a filled one (red edge: collided; grey fill: did not arrive)."""
+    import numpy as np
+
+    poses = np.asarray(poses)
+    w, h = world.width, world.height
+    scale = 9.0 / max(w, h)
+    fig, ax = plt.subplots(figsize=(max(4.0, w * scale) + 1.5, max(4.0, h * scale) + 0.8), dpi=130)
+    draw_map(ax, world, corridors)
+    cmap = plt.get_cmap("tab20")
+    n = poses.shape[1]
+    for i in range(n):
+        colour = cmap(i % 20)
+        ax.plot(poses[:, i, 0], poses[:, i, 1], color=colour, linewidth=0.9, alpha=0.9)
+        ax.add_patch(Circle((poses[0, i, 0], poses[0, i, 1]), radius, fill=False, edgecolor=colour, linewidth=0.8))
+        bad = collided is not None and bool(collided[i])
+        done = arrived is None or bool(arrived[i])
+        ax.add_patch(Circle((poses[-1, i, 0], poses[-1, i, 1]), radius, facecolor=colour if done else "#bbbbbb",
+                            edgecolor="red" if bad else "black", linewidth=1.2 if bad else 0.5))
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out

@@ -1,0 +1,261 @@
+"""Path following and a unicycle tracking controller, pure functions (DESIGN "The algorithm" item 4).
+
+``follow_path`` picks the point to drive to: a lookahead point on the chosen path, but never past the first sample
+that leaves the buffered Voronoi cell (the paper's Algorithm 1: advance only while the path stays in the BVC).
+``track`` turns that point into a (v, ω) command and then makes it safe, in this order: the drive's velocity and
+acceleration limits; the BVC (the robot must be able to stop inside its cell); static obstacles (clearance).
+
+Commands are held constant over a tick of length ``dt`` (the world integrates them exactly as an arc), so every
+check below is made on that arc.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from agent.bvc import HalfPlanes, furthest_inside_along_path, max_step_inside
+from agent.planner import Path
+from world.scenario import RobotSpec
+
+_OMEGA_EPS = 1e-9  # rad/s: below this the arc formulas divide by ~0; use the straight-line limit
+_TANGENT_MAX_TURN = 1.0  # rad per tick: up to here the tangent triangle bounds the arc (see _arc_probe_points)
+
+
+@dataclass(frozen=True)
+class UnicycleLimits:
+    """The drive's limits and the robot's radius (what the controller needs from a RobotSpec)."""
+
+    v_max: float  # m/s, forward only
+    omega_max: float  # rad/s
+    a_max: float  # m/s², linear acceleration and braking
+    alpha_max: float  # rad/s², angular acceleration
+    radius: float  # m, for the clearance check
+
+    @classmethod
+    def from_robot(cls, robot: RobotSpec) -> "UnicycleLimits":
+        """The limits of a scenario's robot."""
+        return cls(robot.v_max, robot.omega_max, robot.a_max, robot.alpha_max, robot.radius)
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Tuning of the path follower and tracking controller."""
+
+    lookahead: float = 0.6  # m along the path from the robot's projection to the target point
+    k_omega: float = 2.5  # 1/s: ω = k_omega · heading error
+    turn_in_place_threshold: float = 0.8  # rad: a larger heading error stops forward motion and turns in place
+    goal_slowdown: float = 0.3  # m: within this distance of the target the speed ramps linearly to zero
+    stop_margin: float = 0.02  # m: the robot must be able to stop this far inside its cell
+    deadband: float = 0.01  # m: a target this close counts as reached (its bearing is noise)
+    projection_window: float = 1.0  # m of path ahead of the current progress searched for the robot's projection
+    goal_tolerance: float = 0.05  # m: within this of the path's last sample the path is done
+
+
+class FollowState(NamedTuple):
+    """Result of ``follow_path``: progress along the path, the point to drive to, and whether the path is done."""
+
+    progress_index: int
+    target: np.ndarray  # (x, y)
+    done: bool
+
+
+def wrap_angle(a: float) -> float:
+    """An angle in [-π, π)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def arc_displacement(theta: float, v: float, omega: float, dt: float) -> np.ndarray:
+    """(dx, dy) of a unicycle driving at constant (v, ω) for dt from heading theta."""
+    if abs(omega) < _OMEGA_EPS:
+        return np.array([v * dt * math.cos(theta), v * dt * math.sin(theta)])
+    r = v / omega
+    th1 = theta + omega * dt
+    return np.array([r * (math.sin(th1) - math.sin(theta)), -r * (math.cos(th1) - math.cos(theta))])
+
+
+def unicycle_step(pose: Sequence[float], v: float, omega: float, dt: float) -> np.ndarray:
+    """The exact pose after driving at constant (v, ω) for dt (heading not wrapped)."""
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    d = arc_displacement(th, v, omega, dt)
+    return np.array([x + d[0], y + d[1], th + omega * dt])
+
+
+# ============================================================================================ following
+def follow_path(path: Path, progress_index: int, pose: Sequence[float], cell: HalfPlanes | None,
+                params: ControllerParams = ControllerParams()) -> FollowState:
+    """The robot's new progress index (nearest sample within the projection window ahead), and the target: the
+    sample ``lookahead`` metres further, clipped to the last sample before the path leaves the cell."""
+    n = path.x.shape[0]
+    if n == 0:
+        raise ValueError("empty path")
+    k0 = int(np.clip(progress_index, 0, n - 1))
+    px, py = float(pose[0]), float(pose[1])
+    # Search forward only: progress never goes back, so a path that passes near itself cannot pull the robot back.
+    k_end = int(np.searchsorted(path.s, path.s[k0] + params.projection_window, side="right"))
+    k_end = max(k_end, k0 + 1)
+    d2 = (path.x[k0:k_end] - px) ** 2 + (path.y[k0:k_end] - py) ** 2
+    k = k0 + int(np.argmin(d2))
+
+    goal_d = math.hypot(path.x[-1] - px, path.y[-1] - py)
+    done = goal_d <= params.goal_tolerance and path.s[-1] - path.s[k] <= params.lookahead + 1e-9
+
+    j = min(int(np.searchsorted(path.s, path.s[k] + params.lookahead, side="left")), n - 1)
+    if cell is not None:
+        if not cell.contains(np.array([path.x[k], path.y[k]])):
+            # Algorithm 1: the next position is not in the BVC, so the robot holds where it is.
+            return FollowState(k, np.array([px, py]), done)
+        j = min(j, furthest_inside_along_path(cell, path.x, path.y, k))
+    return FollowState(k, np.array([path.x[j], path.y[j]]), done)
+
+
+# ============================================================================================ tracking
+def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequence[float], cell: HalfPlanes | None,
+          limits: UnicycleLimits, dt: float, params: ControllerParams = ControllerParams(),
+          clearance: Callable[[float, float], float] | None = None) -> tuple[float, float]:
+    """A (v, ω) command towards ``target`` within the drive's limits, that can stop inside ``cell`` and keeps
+    ``clearance(x, y) >= limits.radius`` at the end of the tick and along the braking run after it."""
+    if dt <= 0:
+        raise ValueError(f"dt must be positive, got {dt}")
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    p = np.array([x, y])
+    dx, dy = float(target[0]) - x, float(target[1]) - y
+    dist = math.hypot(dx, dy)
+
+    # ---- nominal command
+    if dist < params.deadband:
+        v_des, w_des = 0.0, 0.0
+    else:
+        err = wrap_angle(math.atan2(dy, dx) - th)
+        w_des = params.k_omega * err
+        if abs(err) > params.turn_in_place_threshold:
+            v_des = 0.0
+        else:
+            # Ramp near the target and respect the braking distance so the robot arrives instead of overshooting;
+            # slowing with cos(err) while turning keeps the arc close to the path.
+            v_des = min(limits.v_max, limits.v_max * dist / max(params.goal_slowdown, 1e-9),
+                        math.sqrt(2.0 * limits.a_max * dist)) * max(0.0, math.cos(err))
+
+    # ---- (1) limits: clip to the drive's range, then to what is reachable from the current velocity this tick.
+    # If the current velocity is itself out of range the reachable interval wins: physics cannot be commanded away.
+    dv, dw = limits.a_max * dt, limits.alpha_max * dt
+    v = float(np.clip(np.clip(v_des, 0.0, limits.v_max), v_now - dv, v_now + dv))
+    w = float(np.clip(np.clip(w_des, -limits.omega_max, limits.omega_max), omega_now - dw, omega_now + dw))
+    v_floor = min(max(0.0, v_now - dv), v_now + dv)  # the hardest braking available this tick
+    w_lo = float(np.clip(-limits.omega_max, omega_now - dw, omega_now + dw))
+    w_hi = float(np.clip(limits.omega_max, omega_now - dw, omega_now + dw))
+
+    # ---- (2) BVC: stop inside the cell
+    if cell is not None and len(cell):
+        safe = _relaxed_cell(cell, p, params.stop_margin)
+        v_stop = _stopping_speed_bound(safe, p, th, limits, dt)
+
+        def bound(omega: float) -> float:
+            return min(v_stop, _arc_speed_bound(safe, p, th, omega, dt, max(v, v_floor)))
+
+        b = bound(w)
+        if b >= v_floor:
+            v = min(v, b)
+        else:
+            # Even the hardest braking does not keep the stop (or this tick's arc) inside the cell: brake as hard as
+            # the drive allows and, if some reachable turn rate keeps at least this tick's arc inside, take the one
+            # closest to the wanted ω.
+            v = v_floor
+            if _arc_speed_bound(safe, p, th, w, dt, v_floor) < v_floor:
+                options = [om for om in (float(np.clip(0.0, w_lo, w_hi)), w_lo, w_hi)
+                           if _arc_speed_bound(safe, p, th, om, dt, v_floor) >= v_floor]
+                if options:
+                    w = min(options, key=lambda om: abs(om - w))
+
+    # ---- (3) static obstacles: the end of the tick and the braking run after it keep clearance >= radius
+    if clearance is not None and v > v_floor:
+        v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits)
+    return float(v), float(w)
+
+
+def _relaxed_cell(cell: HalfPlanes, p: np.ndarray, margin: float) -> HalfPlanes:
+    """The cell shrunk by ``margin``, except that a plane the robot already violates becomes "get no closer".
+
+    Without the relaxation a robot inside the margin band (or outside a cell inflated by lag) could not move at all,
+    not even away from the plane; with it, moving away is allowed and every command still stays in the real cell
+    whenever the robot starts in it.
+    """
+    shrunk = cell.shrunk(margin)
+    offsets = np.maximum(shrunk.offsets, shrunk.normals @ p)
+    return HalfPlanes(shrunk.normals, offsets, cell.origin)
+
+
+def _stopping_speed_bound(cell: HalfPlanes, p: np.ndarray, th: float, limits: UnicycleLimits, dt: float) -> float:
+    """Largest v whose straight run ``v·dt + v²/(2 a_max)`` along the heading stays in the cell."""
+    u = np.array([math.cos(th), math.sin(th)])
+    a = limits.a_max
+    reach = limits.v_max * dt + limits.v_max ** 2 / (2 * a) + 1.0
+    d = max_step_inside(cell, p, u, reach)
+    # Positive root of v²/(2a) + v·dt - d = 0.
+    return a * (-dt + math.sqrt(dt * dt + 2.0 * d / a))
+
+
+def _linear_speed_bound(cell: HalfPlanes, p: np.ndarray, disp_per_v: np.ndarray, v_cap: float) -> float:
+    """Largest v <= v_cap with ``p + v·disp_per_v`` inside the (convex) cell."""
+    length = float(np.hypot(disp_per_v[0], disp_per_v[1]))
+    if length < 1e-15:
+        return v_cap
+    return max_step_inside(cell, p, disp_per_v / length, v_cap * length) / length
+
+
+def _arc_probe_points(th: float, omega: float, dt: float) -> list[np.ndarray]:
+    """Displacements per unit speed whose hull contains the whole arc of this tick.
+
+    For a turn of |Δ| < π the arc lies in the triangle (start, tangent intersection, end); the start is the robot's
+    position, so the tangent point and the end suffice. Larger turns are covered by sampling the arc.
+    """
+    turn = omega * dt
+    if abs(turn) <= _TANGENT_MAX_TURN:
+        half = 0.5 * dt if abs(turn) < 1e-9 else dt * math.tan(0.5 * turn) / turn
+        return [np.array([half * math.cos(th), half * math.sin(th)]), arc_displacement(th, 1.0, omega, dt)]
+    return [arc_displacement(th, 1.0, omega, f * dt) for f in np.linspace(1.0 / 16, 1.0, 16)]
+
+
+def _arc_speed_bound(cell: HalfPlanes, p: np.ndarray, th: float, omega: float, dt: float, v_cap: float) -> float:
+    """Largest v <= v_cap whose arc at (v, ω) over dt stays in the cell (scaling v scales the arc about p)."""
+    return min(_linear_speed_bound(cell, p, d, v_cap) for d in _arc_probe_points(th, omega, dt))
+
+
+def _clearance_speed(clearance: Callable[[float, float], float], p: np.ndarray, th: float, omega: float, dt: float,
+                     v: float, v_floor: float, limits: UnicycleLimits) -> float:
+    """The largest speed in [v_floor, v] (by bisection) whose tick end and braking run keep clearance >= radius.
+
+    The braking run (length v²/(2 a_max), keeping the tick's curvature, checked at its middle and end) is checked
+    as well as the end of the tick: with the end alone a robot driving at a wall at full speed stops 4 cm inside
+    it. Keeping the curvature follows a path around a corner instead of braking for the wall beyond it. A robot
+    already closer than its radius (the clearance raster's error, or a contact) may still move as long as it does
+    not get closer, so it can always drive out.
+    """
+    need = min(limits.radius, float(clearance(float(p[0]), float(p[1]))))
+
+    def ok(speed: float) -> bool:
+        th1 = th + omega * dt
+        end = p + arc_displacement(th, speed, omega, dt)
+        pts = [end]
+        if speed > 0.0:
+            run = speed * speed / (2.0 * limits.a_max)
+            kappa = omega / speed
+            pts += [end + arc_displacement(th1, 1.0, kappa, 0.5 * run), end + arc_displacement(th1, 1.0, kappa, run)]
+        return all(float(clearance(float(q[0]), float(q[1]))) >= need for q in pts)
+
+    if ok(v):
+        return v
+    if not ok(v_floor):
+        return v_floor
+    lo, hi = v_floor, v
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo

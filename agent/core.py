@@ -1,0 +1,318 @@
+"""One robot's brain as a pure core: (own state, neighbours as received, reservation replies, time) -> (command,
+beacon, reservation requests, telemetry). No sockets, no clocks: the runner or the agent process passes time in.
+
+Per tick (the paper's Algorithm 1 with Algorithm 2 every ``replan_period``):
+
+1. keep the newest beacon of every neighbour; forget those not heard from for ``beacon_timeout``;
+2. corridor logic (variant ``full``): book ahead, and a stop point before an entry not yet granted; a denial
+   (Case 3) blocks that corridor and the goal field is recomputed around it;
+3. congestion replanning (``congestion``, ``full``): the current path and the path through each lattice successor,
+   scored by the congestion metric, argmin with hysteresis;
+4. the Buffered Voronoi Cell of the neighbours heard (not ``independent``), inflated by how far each neighbour can
+   have moved since its beacon was sent;
+5. advance along the path only as far as it stays inside the cell, and track that point with the unicycle
+   controller within the robot's limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.bvc import HalfPlanes, buffered_voronoi_cell, furthest_inside_along_path
+from agent.congestion import CongestionParams, Neighbours, choose, congestion_terms, positions_at, sample_times
+from agent.control import ControllerParams, UnicycleLimits, track
+from agent.corridor_client import CorridorClient, CorridorParams
+from agent.lattice import Lattice
+from agent.planner import CostToGo, Path, Planner
+from world.corridors import Corridor
+from world.errors import PlanningError
+from world.geometry import ClearanceGrid
+from world.messages import Beacon, Command, ReservationReply, ReservationRequest, RobotState
+from world.scenario import AgentSpec, Scenario
+
+VARIANTS = ("independent", "bvc", "congestion", "full")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Everything an agent core is parameterised by; ``from_scenario`` fills it from a scenario."""
+
+    robot_radius: float
+    limits: UnicycleLimits
+    dt: float
+    goal_tolerance: float
+    sensing_radius: float
+    variant: str = "full"
+    replan_period: float = 0.5
+    congestion: CongestionParams = field(default_factory=CongestionParams)
+    corridor: CorridorParams = field(default_factory=CorridorParams)
+    control: ControllerParams = field(default_factory=ControllerParams)
+    beacon_timeout: float = 2.0  # forget a neighbour not heard from for this long (s)
+    lag_aware: bool = True  # inflate each neighbour's buffer by v_max x (age of its beacon); else by one tick
+    replan_deviation: float = 0.6  # re-extract the path when the robot is this far from it (m)
+    candidate_steps: int = 14  # lattice steps of each candidate path scored by the congestion metric
+    # Deadlock resolution, the right-hand rule of the BVC method (Zhou et al. 2017, the paper's BVC reference):
+    # a robot that has not advanced along its path for ``stuck_time`` while a neighbour bounds its cell steps to
+    # the right of the line towards that neighbour for up to ``detour_time``. Two robots blocking each other both
+    # turn right, which breaks the symmetry that stops them.
+    stuck_time: float = 1.5
+    stuck_progress: float = 0.05  # m of path progress that counts as advancing
+    detour_distance: float = 0.8
+    detour_time: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; known: {', '.join(VARIANTS)}")
+
+    @staticmethod
+    def from_scenario(sc: Scenario, variant: str | None = None) -> "AgentConfig":
+        pl = sc.planner
+        return AgentConfig(
+            robot_radius=sc.robot.radius, limits=UnicycleLimits.from_robot(sc.robot), dt=sc.dt,
+            goal_tolerance=sc.goal_tolerance, sensing_radius=sc.robot.sensing_radius,
+            variant=variant or pl.variant, replan_period=pl.replan_period,
+            congestion=CongestionParams(k_c=pl.k_c, k_g=pl.k_g, k_n=pl.k_n))
+
+
+@dataclass(frozen=True)
+class Observation:
+    t: float
+    state: RobotState
+    beacons: tuple[Beacon, ...] = ()
+    replies: tuple[ReservationReply, ...] = ()
+
+
+@dataclass(frozen=True)
+class Action:
+    command: Command
+    beacon: Beacon
+    requests: tuple[ReservationRequest, ...]
+    telemetry: dict
+
+
+class AgentCore:
+    """The paper's method for one robot (or one of its ablations, by ``config.variant``)."""
+
+    def __init__(self, agent: AgentSpec, config: AgentConfig, lattice: Lattice, corridors: tuple[Corridor, ...],
+                 clearance: ClearanceGrid | None = None) -> None:
+        self.id = agent.id
+        self.agent = agent
+        self.cfg = config
+        self.lattice = lattice
+        self.planner = Planner(lattice, cache_size=4)
+        self.goal = (float(agent.goal[0]), float(agent.goal[1]))
+        self.corridors = corridors
+        self._corridor_by_id = {c.id: c for c in corridors}
+        self.clearance = clearance
+        self.client = CorridorClient(agent.id, corridors, config.corridor) if config.variant == "full" else None
+        self.neighbours: dict[int, Beacon] = {}
+        self.field: CostToGo = self.planner.cost_to_go(self.goal, tolerance=config.goal_tolerance)
+        self.path: Path | None = None
+        self.path_id = 0
+        self.progress = 0
+        self.last_replan = -math.inf
+        self.seq = 0
+        self.replans = 0
+        self.arrived = False
+        self.waiting = False  # every route blocked: waiting clear of the entry for a corridor to free up
+        self.last_costs: np.ndarray | None = None
+        self._advance_mark = (0.0, -1.0)  # (time, path arc length) when the robot last advanced
+        self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
+        self.detours = 0
+
+    # ------------------------------------------------------------------ paths
+    def _set_path(self, path: Path) -> None:
+        self.path = path
+        self.path_id += 1
+        self.progress = 0
+        self._advance_mark = (self._advance_mark[0], -1.0)
+
+    def _plan_from(self, pose: np.ndarray) -> None:
+        s = self.lattice.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
+        if not self.field.reachable(s):
+            raise PlanningError(f"agent {self.id}: goal unreachable from its state")
+        self._set_path(self.planner.extract_path(s, self.field))
+
+    def _update_progress(self, xy: np.ndarray) -> float:
+        path = self.path
+        lo = self.progress
+        hi = min(path.x.size, lo + 80)
+        d = np.hypot(path.x[lo:hi] - xy[0], path.y[lo:hi] - xy[1])
+        k = int(np.argmin(d))
+        self.progress = lo + k
+        return float(d[k])
+
+    def _recompute_field(self, pose: np.ndarray) -> None:
+        """Goal field around the corridors that are temporary obstacles now (Case 3)."""
+        blocked = tuple(self._corridor_by_id[c].polygon for c in self.client.blocked()) if self.client else ()
+        field_ = self.planner.cost_to_go(self.goal, blocked=blocked, tolerance=self.cfg.goal_tolerance)
+        s = self.lattice.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
+        if field_.reachable(s):
+            self.field = field_
+            self.waiting = False
+            self._set_path(self.planner.extract_path(s, field_))
+            self.replans += 1
+        else:
+            self.waiting = True  # every route is blocked: keep the path, hold before the entry, retry later
+
+    # ------------------------------------------------------------------ congestion (Algorithm 2)
+    def _congestion_replan(self, pose: np.ndarray, nb: Neighbours) -> None:
+        cfg = self.cfg
+        lat = self.lattice
+        s0 = lat.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
+        targets, costs = self.planner.successor_costs(s0, self.field)
+        ok = np.isfinite(costs)
+        targets, costs = targets[ok], costs[ok]
+        taus = sample_times(cfg.congestion)
+        path = self.path
+        t_now = float(path.t[self.progress])
+        cand_xy = [positions_at(taus, path.t, path.x, path.y, t_now)]
+        totals = [float(path.duration - t_now + self.field.cost[path.states[-1]])]
+        for succ, total in zip(targets, costs):
+            seq = [int(s0)] + self.planner.state_sequence(int(succ), self.field, max_steps=cfg.candidate_steps)
+            cand = self.planner.path_from_states(seq)
+            cand_xy.append(positions_at(taus, cand.t, cand.x, cand.y))
+            totals.append(float(total))
+        terms = congestion_terms(np.stack(cand_xy), np.asarray(totals), cfg.robot_radius, nb, cfg.congestion)
+        self.last_costs = terms
+        pick = choose(terms[:, 0], 0, cfg.congestion.hysteresis)
+        if pick != 0:
+            self._set_path(self.planner.path_through(s0, int(targets[pick - 1]), self.field))
+            self.replans += 1
+
+    # ------------------------------------------------------------------ the tick
+    def _neighbour_arrays(self, t: float, xy: np.ndarray) -> tuple[Neighbours, np.ndarray]:
+        rows = []
+        for rid, b in sorted(self.neighbours.items()):
+            if t - b.t > self.cfg.beacon_timeout:
+                continue
+            if math.hypot(b.x - xy[0], b.y - xy[1]) > self.cfg.sensing_radius:
+                continue
+            rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t))
+        if not rows:
+            return Neighbours.empty(), np.zeros(0)
+        a = np.asarray(rows, dtype=np.float64)
+        return Neighbours(a[:, 0:2], a[:, 2:4], a[:, 4]), a[:, 5]
+
+    def step(self, obs: Observation) -> Action:
+        """One tick of the robot (see the module docstring)."""
+        cfg = self.cfg
+        t = obs.t
+        st = obs.state
+        pose = np.array([st.x, st.y, st.theta])
+        for b in obs.beacons:
+            if b.robot != self.id:
+                old = self.neighbours.get(b.robot)
+                if old is None or b.t >= old.t:
+                    self.neighbours[b.robot] = b
+        requests: list[ReservationRequest] = []
+        self.seq += 1
+        beacon = Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius)
+        if not self.arrived and math.hypot(st.x - self.goal[0], st.y - self.goal[1]) <= cfg.goal_tolerance:
+            self.arrived = True
+            if self.client:
+                requests += self.client.release_all(t)
+        if self.arrived:
+            v, w = track(pose, st.v, st.omega, pose[:2], None, cfg.limits, cfg.dt, cfg.control, None)
+            return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), {"arrived": True})
+
+        if self.path is None:
+            self._plan_from(pose)
+        if self._update_progress(pose[:2]) > cfg.replan_deviation:
+            self._plan_from(pose)
+        nb, age = self._neighbour_arrays(t, pose[:2])
+
+        stop_index = None
+        if self.client is not None:
+            out = self.client.update(t, self.path, self.path_id, self.progress, (st.x, st.y), list(obs.replies))
+            requests += out.requests
+            if out.blocked_changed:
+                self._recompute_field(pose)
+                out2 = self.client.update(t, self.path, self.path_id, self.progress, (st.x, st.y), [])
+                requests += out2.requests
+                stop_index = out2.stop_index
+            else:
+                stop_index = out.stop_index
+        if cfg.variant in ("congestion", "full") and t - self.last_replan >= cfg.replan_period - 1e-9 \
+                and not self.waiting:
+            self.last_replan = t
+            self._congestion_replan(pose, nb)
+            self._update_progress(pose[:2])
+            if self.client is not None:
+                out = self.client.update(t, self.path, self.path_id, self.progress, (st.x, st.y), [])
+                requests += out.requests
+                stop_index = out.stop_index
+
+        cell: HalfPlanes | None = None
+        if cfg.variant != "independent" and len(nb):
+            lag = np.maximum(age, cfg.dt) if cfg.lag_aware else np.full(len(nb), cfg.dt)
+            cell = buffered_voronoi_cell(pose[:2], cfg.robot_radius, nb.p, nb.r, cfg.limits.v_max * lag)
+
+        target = self._target(pose, cell, stop_index)
+        target = self._right_hand_rule(t, pose, cell, nb, stop_index, target)
+        clearance = self._clearance_fn()
+        v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, clearance)
+        telemetry = {"path_id": self.path_id, "progress": self.progress, "neighbours": len(nb),
+                     "waiting": self.waiting, "stop_index": stop_index, "target": (float(target[0]),
+                                                                                     float(target[1]))}
+        return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
+
+    def _target(self, pose: np.ndarray, cell: HalfPlanes | None, stop_index: int | None) -> np.ndarray:
+        """Algorithm 1: the point ``lookahead`` ahead on the path, no further than the path stays in the cell and
+        never past the corridor stop point."""
+        path = self.path
+        s_here = path.s[self.progress]
+        last = int(np.searchsorted(path.s, s_here + self.cfg.control.lookahead, side="right") - 1)
+        last = max(self.progress, min(last, path.x.size - 1))
+        # a turn in place: aim further along so the heading error shows the turn
+        while last + 1 < path.x.size and path.s[last] - s_here < 1e-6 and last - self.progress < 40:
+            last += 1
+        if stop_index is not None:
+            last = min(last, max(stop_index, self.progress))
+        if cell is not None:
+            last = min(last, furthest_inside_along_path(cell, path.x, path.y, self.progress))
+        if last >= path.x.size - 1:
+            return np.array(self.goal)
+        return np.array([path.x[last], path.y[last]])
+
+    def _right_hand_rule(self, t: float, pose: np.ndarray, cell: HalfPlanes | None, nb: Neighbours,
+                         stop_index: int | None, target: np.ndarray) -> np.ndarray:
+        """Deadlock resolution (see ``AgentConfig.stuck_time``): the detour target while a detour runs."""
+        cfg = self.cfg
+        s_now = float(self.path.s[self.progress])
+        mark_t, mark_s = self._advance_mark
+        holding = stop_index is not None and stop_index <= self.progress + 2
+        if s_now > mark_s + cfg.stuck_progress or holding or self.waiting:
+            self._advance_mark = (t, s_now)
+        if self._detour is not None:
+            goal, until = self._detour
+            if t < until and math.hypot(goal[0] - pose[0], goal[1] - pose[1]) > 0.1:
+                return goal
+            self._detour = None
+            self._advance_mark = (t, s_now)
+        if cell is None or not len(nb) or t - self._advance_mark[0] < cfg.stuck_time:
+            return target
+        j = int(np.argmin(np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1])))
+        a = nb.p[j] - pose[:2]
+        a /= max(float(np.hypot(*a)), 1e-9)
+        # to the right of the line towards the neighbour; where a wall stands there, back away from the
+        # neighbour instead, and only then to the left
+        options = (np.array([a[1], -a[0]]), -a, np.array([-a[1], a[0]]))
+        goal = pose[:2]
+        for direction in options:
+            cand = pose[:2] + cfg.detour_distance * direction
+            if self.clearance is None or float(self.clearance.lookup(cand[0], cand[1])) >= cfg.robot_radius + 0.1:
+                goal = cand
+                break
+        self._detour = (goal, t + cfg.detour_time)
+        self.detours += 1
+        return goal
+
+    def _clearance_fn(self):
+        grid = self.clearance
+        if grid is None:
+            return None
+        return lambda x, y: float(grid.lookup(x, y))

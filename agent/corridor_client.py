@@ -1,0 +1,210 @@
+"""Corridor logic of the paper's Section V, on the robot's side; pure (time and replies passed in).
+
+Which corridors my path crosses, in which direction and when; book before reaching the entry, extend before the
+lease ends, release on exit. Case 1 (free) and Case 2 (booked my way) are the service's grants. Case 3 (booked the
+other way) comes back as a denial naming the holder and until when: the corridor becomes a temporary obstacle
+until then and the agent replans through another corridor; if every route is blocked it waits clear of the entry
+and retries. Until a booking is granted the robot may not pass a stop point ``standoff`` metres before the entry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from agent.planner import Path
+from world.corridors import Corridor
+from world.messages import (BACKWARD, BOOK, DENIED, ERROR, EXTEND, FORWARD, GRANTED, RELEASE, ReservationReply,
+                            ReservationRequest)
+
+
+@dataclass(frozen=True)
+class CorridorParams:
+    """When to book, for how long, and how far from the entry to wait."""
+
+    reserve_distance: float = 6.0  # book when the entry is this close along the path (m)
+    standoff: float = 1.2  # without a grant, stop this far before the entry (m)
+    slack: float = 1.5  # estimated traversal time is multiplied by this ...
+    margin: float = 4.0  # ... and this many seconds added: the lease
+    renew_before: float = 3.0  # extend when the lease ends within this many seconds
+    retry_after: float = 1.5  # resend an unanswered request (same id) after this many seconds
+    block_margin: float = 1.0  # a denied corridor stays blocked until the holder's "until" plus this
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """One passage of a path through a corridor (sample indices and path times of entry and exit)."""
+
+    corridor: int
+    direction: int
+    entry_index: int
+    exit_index: int
+
+
+@dataclass
+class _Booking:
+    corridor: int
+    direction: int
+    request_id: str
+    state: str  # "pending" | "granted"
+    sent_at: float
+    op: str
+    start: float
+    end: float
+    entered: bool = False
+    granted_end: float | None = None  # end of the lease last granted (kept while an extension is pending)
+
+
+@dataclass
+class ClientOutput:
+    """What the corridor logic asks of the agent this tick."""
+
+    requests: list[ReservationRequest] = field(default_factory=list)
+    stop_index: int | None = None  # the path sample the robot may not pass (no grant yet)
+    blocked_changed: bool = False  # the set of temporary obstacles changed: replan
+
+
+def path_crossings(path: Path, corridors: tuple[Corridor, ...], start_index: int = 0) -> list[Crossing]:
+    """The corridors the path passes through from ``start_index`` on, in order, with their direction."""
+    out: list[Crossing] = []
+    xs, ys = path.x[start_index:], path.y[start_index:]
+    if xs.size == 0:
+        return out
+    for c in corridors:
+        inside = shapely.contains_xy(c.polygon, xs, ys)
+        if not inside.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(np.int8), [0]])))
+        axis = np.subtract(c.ends[1], c.ends[0])
+        for a, b in zip(edges[::2], edges[1::2]):
+            entry, exit_ = start_index + int(a), start_index + int(b) - 1
+            along = (path.x[exit_] - path.x[entry]) * axis[0] + (path.y[exit_] - path.y[entry]) * axis[1]
+            out.append(Crossing(c.id, FORWARD if along >= 0 else BACKWARD, entry, exit_))
+    out.sort(key=lambda cr: cr.entry_index)
+    return out
+
+
+class CorridorClient:
+    """Bookings of one robot: requests out, replies in, the stop point and the temporary obstacles."""
+
+    def __init__(self, robot: int, corridors: tuple[Corridor, ...], params: CorridorParams | None = None) -> None:
+        self.robot = robot
+        self.corridors = {c.id: c for c in corridors}
+        self.params = params or CorridorParams()
+        self.bookings: dict[int, _Booking] = {}
+        self.blocked_until: dict[int, float] = {}  # Case 3: corridor -> time it stops being an obstacle
+        self.denials = 0
+        self.grants = 0
+        self._seq = 0
+        self._now = 0.0
+        self._crossings_for: tuple[int, list[Crossing]] | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _request(self, t: float, op: str, corridor: int, direction: int, start: float, end: float,
+                 request_id: str | None = None) -> ReservationRequest:
+        self._seq += 1
+        rid = request_id or f"{self.robot}-{self._seq}"
+        return ReservationRequest(self.robot, self._seq, t, rid, op, corridor, direction, float(start), float(end))
+
+    def crossings(self, path: Path, path_id: int) -> list[Crossing]:
+        """The path's crossings, computed once per path."""
+        if self._crossings_for is None or self._crossings_for[0] != path_id:
+            self._crossings_for = (path_id, path_crossings(path, tuple(self.corridors.values())))
+        return self._crossings_for[1]
+
+    def blocked(self) -> tuple[int, ...]:
+        """Corridors that are temporary obstacles now (sorted)."""
+        return tuple(sorted(self.blocked_until))
+
+    def holds(self, corridor: int) -> bool:
+        """True while the robot holds a granted lease of the corridor (an extension may be pending)."""
+        b = self.bookings.get(corridor)
+        return b is not None and b.granted_end is not None and (b.granted_end > self._now or b.entered)
+
+    # ------------------------------------------------------------------ the tick
+    def update(self, t: float, path: Path, path_id: int, progress: int, xy: tuple[float, float],
+               replies: list[ReservationReply]) -> ClientOutput:
+        """Advance the corridor logic by one tick (see the module docstring)."""
+        p = self.params
+        self._now = t
+        out = ClientOutput()
+        for rep in replies:
+            self._on_reply(t, rep, out)
+        for cid in [c for c, until in self.blocked_until.items() if until <= t]:
+            del self.blocked_until[cid]
+            out.blocked_changed = True
+        crossings = self.crossings(path, path_id)
+        wanted: set[int] = set()
+        for cr in crossings:
+            if cr.exit_index < progress:
+                continue  # passed (the exit is handled below)
+            wanted.add(cr.corridor)
+            to_entry = float(path.s[cr.entry_index] - path.s[min(progress, path.s.size - 1)])
+            t_entry = max(0.0, float(path.t[cr.entry_index] - path.t[progress]))
+            t_exit = max(t_entry, float(path.t[cr.exit_index] - path.t[progress]))
+            end = t + t_exit * p.slack + p.margin
+            b = self.bookings.get(cr.corridor)
+            if b is not None and b.state == "granted" and not b.entered and b.end < t:
+                del self.bookings[cr.corridor]  # the lease lapsed before we got there: book again
+                b = None
+            if b is not None and b.direction != cr.direction:
+                out.requests.append(self._request(t, RELEASE, b.corridor, b.direction, t, t))
+                del self.bookings[cr.corridor]
+                b = None
+            if b is None:
+                if to_entry <= p.reserve_distance and cr.corridor not in self.blocked_until:
+                    req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry, end)
+                    self.bookings[cr.corridor] = _Booking(cr.corridor, cr.direction, req.request_id, "pending", t,
+                                                          BOOK, req.start, req.end)
+                    out.requests.append(req)
+            elif b.state == "pending" and t - b.sent_at >= p.retry_after:
+                # the same id again: the service answers a repeated id with its first answer
+                out.requests.append(self._request(t, b.op, b.corridor, b.direction, b.start, b.end, b.request_id))
+                b.sent_at = t
+            elif b.state == "granted" and b.end - t <= p.renew_before and t - b.sent_at >= p.retry_after:
+                req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(end, t + p.margin))
+                b.state, b.request_id, b.sent_at, b.op, b.end = "pending", req.request_id, t, EXTEND, req.end
+                b.entered = b.entered or self.corridors[b.corridor].contains(*xy)
+                out.requests.append(req)
+            if out.stop_index is None and not self.holds(cr.corridor):
+                inside_now = self.corridors[cr.corridor].contains(*xy)
+                if not inside_now and not (b is not None and b.entered):
+                    limit = path.s[cr.entry_index] - p.standoff
+                    out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))
+        # release bookings this path no longer needs: exited, or replanned elsewhere
+        for cid, b in list(self.bookings.items()):
+            inside = self.corridors[cid].contains(*xy)
+            if inside:
+                b.entered = True
+            if cid not in wanted and not inside:
+                out.requests.append(self._request(t, RELEASE, cid, b.direction, t, t))
+                del self.bookings[cid]
+        return out
+
+    def _on_reply(self, t: float, rep: ReservationReply, out: ClientOutput) -> None:
+        b = self.bookings.get(rep.corridor)
+        if b is None or rep.request_id != b.request_id:
+            return  # a stale answer (a released booking, a resent request already answered)
+        if rep.status == GRANTED:
+            b.state, b.start, b.end, b.granted_end = "granted", rep.start, rep.end, rep.end
+            self.grants += 1
+        elif b.op == EXTEND and b.granted_end is not None:
+            # an extension refused: the old lease stands (the service keeps it); a robot already inside goes
+            # on, one still outside gives it up at the lease's end; try again after a while
+            self.denials += 1
+            b.state, b.end, b.sent_at = "granted", b.granted_end, t
+        elif rep.status in (DENIED, ERROR):
+            # Case 3: the corridor is an obstacle until the holder's booking ends; replan around it
+            self.denials += 1
+            until = rep.until if rep.status == DENIED else t + 2.0
+            self.blocked_until[rep.corridor] = max(until, t) + self.params.block_margin
+            del self.bookings[rep.corridor]
+            out.blocked_changed = True
+
+    def release_all(self, t: float) -> list[ReservationRequest]:
+        """Release every booking (the robot arrived or is shutting down)."""
+        reqs = [self._request(t, RELEASE, b.corridor, b.direction, t, t) for b in self.bookings.values()]
+        self.bookings.clear()
+        return reqs

@@ -1,0 +1,210 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from agent.bvc import HalfPlanes, buffered_voronoi_cell
+from agent.control import (ControllerParams, FollowState, UnicycleLimits, follow_path, track, unicycle_step,
+                           wrap_angle)
+from agent.planner import Path
+from world.scenario import RobotSpec
+
+LIM = UnicycleLimits.from_robot(RobotSpec())  # v 1.0, ω 2.0, a 1.0, α 4.0, radius 0.3
+DT = 0.1
+PARAMS = ControllerParams()
+
+coord = st.floats(-5.0, 5.0)
+angle = st.floats(-math.pi, math.pi)
+
+
+def _path(x: np.ndarray, y: np.ndarray) -> Path:
+    """A Path from dense samples: heading from the chord, arc length from the steps, time at v_max."""
+    steps = np.hypot(np.diff(x), np.diff(y))
+    s = np.concatenate([[0.0], np.cumsum(steps)])
+    theta = np.unwrap(np.arctan2(np.diff(y), np.diff(x)))
+    theta = np.concatenate([theta, theta[-1:]])
+    return Path(states=np.array([0]), x=x, y=y, theta=theta, s=s, t=s / LIM.v_max)
+
+
+def _random_cell(rng: np.random.Generator, p: np.ndarray) -> HalfPlanes:
+    k = int(rng.integers(1, 5))
+    ang = rng.uniform(0, 2 * np.pi, k)
+    dist = rng.uniform(0.61, 3.0, k)
+    nbrs = p + dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    return buffered_voronoi_cell(p, 0.3, nbrs, np.full(k, 0.3))
+
+
+def test_limits_from_robot():
+    spec = RobotSpec(radius=0.4, v_max=1.5, omega_max=3.0, a_max=2.0, alpha_max=5.0)
+    assert UnicycleLimits.from_robot(spec) == UnicycleLimits(1.5, 3.0, 2.0, 5.0, 0.4)
+
+
+def test_unicycle_step_is_exact_on_a_circle():
+    pose = np.array([1.0, 0.0, math.pi / 2])
+    end = unicycle_step(pose, 1.0, 1.0, math.pi / 2)  # quarter of the unit circle about the origin
+    np.testing.assert_allclose(end, [0.0, 1.0, math.pi], atol=1e-12)
+    np.testing.assert_allclose(unicycle_step(pose, 2.0, 0.0, 0.5), [1.0, 1.0, math.pi / 2], atol=1e-12)
+    assert wrap_angle(3 * math.pi) == pytest.approx(-math.pi)
+
+
+@settings(max_examples=400, deadline=None)
+@given(x=coord, y=coord, th=angle, tx=coord, ty=coord, v_now=st.floats(0.0, LIM.v_max),
+       w_now=st.floats(-LIM.omega_max, LIM.omega_max), use_cell=st.booleans(), use_clear=st.booleans(),
+       seed=st.integers(0, 2 ** 32 - 1))
+def test_controller_never_exceeds_its_limits(x, y, th, tx, ty, v_now, w_now, use_cell, use_clear, seed):
+    rng = np.random.default_rng(seed)
+    p = np.array([x, y])
+    cell = _random_cell(rng, p) if use_cell else None
+    if cell is not None and rng.random() < 0.3:  # robots outside their cell (lag) must stay within limits too
+        cell = HalfPlanes(cell.normals, cell.offsets - 1.0, cell.origin)
+    wall = rng.uniform(-6, 6)
+    clearance = (lambda qx, qy: abs(qx - wall)) if use_clear else None
+    v, w = track((x, y, th), v_now, w_now, (tx, ty), cell, LIM, DT, PARAMS, clearance)
+    assert 0.0 <= v <= LIM.v_max
+    assert abs(w) <= LIM.omega_max
+    assert abs(v - v_now) <= LIM.a_max * DT + 1e-9
+    assert abs(w - w_now) <= LIM.alpha_max * DT + 1e-9
+
+
+def test_turns_in_place_for_a_target_behind():
+    v, w = track((0.0, 0.0, 0.0), 0.0, 0.0, (-2.0, 0.3), None, LIM, DT)
+    assert v == 0.0 and w == pytest.approx(LIM.alpha_max * DT)  # turning left, as fast as α allows from rest
+    v, w = track((0.0, 0.0, 0.0), 0.0, 1.5, (-2.0, -0.3), None, LIM, DT)
+    assert v == 0.0 and w < 1.5  # target on the right: ω decreases
+    v, w = track((0.0, 0.0, 0.0), 0.5, 0.0, (-2.0, 0.3), None, LIM, DT)
+    assert v == pytest.approx(0.4)  # it cannot stop at once: braking at a_max
+
+
+def test_drives_straight_at_a_target_ahead():
+    v, w = track((0.0, 0.0, 0.0), 1.0, 0.0, (3.0, 0.0), None, LIM, DT)
+    assert v == pytest.approx(1.0) and w == pytest.approx(0.0)
+    v, w = track((0.0, 0.0, 0.0), 0.0, 0.0, (3.0, 0.0), None, LIM, DT)
+    assert v == pytest.approx(0.1)  # accelerating from rest at a_max
+
+
+def _arc_points(pose, v, w, n=33):
+    return np.array([unicycle_step(pose, v, w, f * DT)[:2] for f in np.linspace(0.0, 1.0, n)])
+
+
+@settings(max_examples=400, deadline=None)
+@given(th=angle, tx=coord, ty=coord, v_now=st.floats(0.0, LIM.v_max),
+       w_frac=st.floats(-1.0, 1.0), seed=st.integers(0, 2 ** 32 - 1))
+def test_one_tick_never_leaves_the_cell(th, tx, ty, v_now, w_frac, seed):
+    """Started inside, able to stop inside (straight braking at a_max), and able to stop turning: the arc of the
+    commanded tick stays in the cell."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-1, 1, 2)
+    cell = _random_cell(rng, np.zeros(2))
+    m = PARAMS.stop_margin
+    u = np.array([math.cos(th), math.sin(th)])
+    stop = p + (v_now * DT + v_now ** 2 / (2 * LIM.a_max)) * u
+    assume(cell.slack(p) >= m and cell.slack(stop) >= m)
+    w_now = w_frac * LIM.alpha_max * DT  # ω = 0 reachable this tick
+    pose = (p[0], p[1], th)
+    v, w = track(pose, v_now, w_now, (tx, ty), cell, LIM, DT, PARAMS)
+    assert np.all(cell.contains(_arc_points(pose, v, w), tol=1e-9))
+
+
+def test_approach_at_full_speed_stops_inside_the_cell():
+    cell = HalfPlanes(np.array([[1.0, 0.0]]), np.array([2.0]))  # a wall of a cell at x = 2
+    pose, v, w = np.array([0.0, 0.0, 0.0]), 0.0, 0.0
+    xs = []
+    for _ in range(100):
+        v, w = track(pose, v, w, (10.0, 0.0), cell, LIM, DT, PARAMS)
+        pose = unicycle_step(pose, v, w, DT)
+        xs.append(pose[0])
+    assert max(xs) <= 2.0 - PARAMS.stop_margin + 1e-9
+    assert xs[-1] > 2.0 - PARAMS.stop_margin - 0.05 and v < 0.05  # it gets close, and stops
+
+
+def test_clearance_slows_the_robot_before_a_wall():
+    wall = 1.0
+    clearance = lambda qx, qy: max(0.0, wall - qx)  # noqa: E731
+    pose, v, w = np.array([0.0, 0.0, 0.0]), 0.0, 0.0
+    for _ in range(60):
+        v, w = track(pose, v, w, (5.0, 0.0), None, LIM, DT, PARAMS, clearance)
+        pose = unicycle_step(pose, v, w, DT)
+        assert clearance(pose[0], pose[1]) >= LIM.radius - 1e-9
+    # Already too close (a raster's error): it may still drive away.
+    v, w = track((0.8, 0.0, math.pi), 0.5, 0.0, (-5.0, 0.0), None, LIM, DT, PARAMS, clearance)
+    assert v == pytest.approx(0.6)
+
+
+def test_follow_path_projection_lookahead_and_cell_clip():
+    x = np.linspace(0.0, 5.0, 101)  # 5 cm samples
+    path = _path(x, np.zeros_like(x))
+    st0 = follow_path(path, 0, (1.02, 0.1, 0.0), None, PARAMS)
+    assert isinstance(st0, FollowState)
+    assert st0.progress_index == 20 and st0.target[0] == pytest.approx(1.6) and not st0.done
+    # Progress never goes back, and the projection only looks a window ahead.
+    assert follow_path(path, 30, (1.0, 0.0, 0.0), None, PARAMS).progress_index == 30
+    assert follow_path(path, 0, (4.0, 0.0, 0.0), None, PARAMS).progress_index == 20
+    # The cell cuts the path at x = 1.3: the target is the last sample inside.
+    cell = HalfPlanes(np.array([[1.0, 0.0]]), np.array([1.3]))
+    k, target, done = follow_path(path, 0, (1.0, 0.0, 0.0), cell, PARAMS)
+    assert k == 20 and target[0] == pytest.approx(1.3)
+    # The next sample is outside the cell: hold position (Algorithm 1).
+    k, target, done = follow_path(path, 20, (1.34, 0.05, 0.0), HalfPlanes(np.array([[1.0, 0.0]]), np.array([1.31])),
+                                  PARAMS)
+    assert k == 27
+    np.testing.assert_allclose(target, [1.34, 0.05])
+    # Done at the end only.
+    assert follow_path(path, 90, (4.98, 0.01, 0.0), None, PARAMS).done
+    assert not follow_path(path, 90, (4.9, 0.0, 0.0), None, PARAMS).done
+
+
+def _run(path: Path, pose0, steps: int = 400):
+    pose, v, w, k = np.asarray(pose0, float), 0.0, 0.0, 0
+    worst = 0.0
+    for _ in range(steps):
+        k, target, done = follow_path(path, k, pose, None, PARAMS)
+        if done:
+            break
+        v, w = track(pose, v, w, target, None, LIM, DT, PARAMS)
+        pose = unicycle_step(pose, v, w, DT)
+        worst = max(worst, float(np.min(np.hypot(path.x - pose[0], path.y - pose[1]))))
+    return pose, done, worst
+
+
+def test_closed_loop_straight_path():
+    x = np.linspace(0.0, 8.0, 161)
+    path = _path(x, np.full_like(x, 1.0))
+    pose, done, worst = _run(path, (0.0, 1.0, 0.0))
+    assert done and worst < 0.1
+    assert math.hypot(pose[0] - 8.0, pose[1] - 1.0) <= PARAMS.goal_tolerance
+
+
+@pytest.mark.parametrize("radius", [0.5, 1.0, 2.0])
+def test_closed_loop_quarter_circle(radius):
+    a = np.linspace(-math.pi / 2, 0.0, int(radius * math.pi / 2 / 0.02) + 1)
+    lead = np.linspace(-1.0, 0.0, 51)[:-1]  # a straight run-in, so the robot starts on the path at rest
+    x = np.concatenate([lead, radius * np.cos(a)]) - 0.0
+    y = np.concatenate([np.full_like(lead, -radius), radius * np.sin(a)])
+    path = _path(x, y)
+    pose, done, worst = _run(path, (x[0], y[0], 0.0))
+    assert done and worst < 0.1
+    assert math.hypot(pose[0] - x[-1], pose[1] - y[-1]) <= PARAMS.goal_tolerance
+
+
+def test_closed_loop_with_cells_two_robots_head_on():
+    """Two robots swap along one line; cells from true positions each tick: they stop instead of colliding."""
+    x = np.linspace(-3.0, 3.0, 121)
+    paths = [_path(x, np.zeros_like(x)), _path(x[::-1].copy(), np.zeros_like(x))]
+    poses = [np.array([-3.0, 0.0, 0.0]), np.array([3.0, 0.0, math.pi])]
+    vel = [(0.0, 0.0), (0.0, 0.0)]
+    prog = [0, 0]
+    min_gap = np.inf
+    for _ in range(150):
+        new = []
+        for i in range(2):
+            j = 1 - i
+            cell = buffered_voronoi_cell(poses[i][:2], LIM.radius, poses[j][None, :2], [LIM.radius])
+            prog[i], target, _ = follow_path(paths[i], prog[i], poses[i], cell, PARAMS)
+            vel[i] = track(poses[i], *vel[i], target, cell, LIM, DT, PARAMS)
+            new.append(unicycle_step(poses[i], *vel[i], DT))
+        poses = new
+        min_gap = min(min_gap, float(np.hypot(*(poses[0][:2] - poses[1][:2]))))
+    assert min_gap >= 2 * LIM.radius
+    assert min_gap < 2 * LIM.radius + 0.2  # they do come close: the cells, not timidity, keep them apart

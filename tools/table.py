@@ -1,0 +1,84 @@
+"""The paper's Table I: every row run for ``independent`` (its "AD* Planner" column) and ``full`` (its method)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PaperRow:
+    env: str
+    spacing: float
+    agents: int
+    ad_collided: int
+    ad_path_length: float
+    deadlocked: int
+    collided: int
+    success_rate: float
+    path_length: float
+
+
+PAPER_TABLE_I = (
+    PaperRow("env1", 4.0, 5, 4, 37.77, 0, 0, 1.0, 42.50),
+    PaperRow("env1", 4.0, 10, 9, 37.20, 0, 0, 1.0, 41.13),
+    PaperRow("env1", 4.0, 20, 20, 36.95, 0, 0, 1.0, 41.96),
+    PaperRow("env1", 4.0, 30, 30, 38.13, 0, 0, 1.0, 43.99),
+    PaperRow("env1", 2.0, 20, 19, 36.99, 0, 0, 1.0, 41.03),
+    PaperRow("env1", 2.0, 40, 40, 37.69, 0, 2, 0.95, 44.67),
+    PaperRow("env1", 2.0, 60, 60, 37.36, 0, 4, 0.93, 45.36),
+    PaperRow("env2", 4.0, 5, 0, 41.82, 0, 0, 1.0, 42.71),
+    PaperRow("env2", 4.0, 10, 6, 40.04, 0, 0, 1.0, 41.97),
+    PaperRow("env2", 4.0, 20, 20, 40.19, 0, 0, 1.0, 44.54),
+    PaperRow("env2", 2.0, 20, 19, 40.07, 0, 0, 1.0, 43.13),
+    PaperRow("env2", 2.0, 40, 40, 40.16, 0, 0, 1.0, 46.57),
+)
+
+TABLE_VARIANTS = ("independent", "full")
+
+
+def table_rows(results: dict[tuple[str, float, int, str], dict]) -> list[dict]:
+    """The JSON rows: one per (row of Table I, variant) with our metrics and the paper's figures beside them."""
+    rows = []
+    for pr in PAPER_TABLE_I:
+        for variant in TABLE_VARIANTS:
+            m = results.get((pr.env, pr.spacing, pr.agents, variant))
+            if m is None:
+                continue
+            paper = ({"collided": pr.ad_collided, "path_length": pr.ad_path_length} if variant == "independent"
+                     else {"collided": pr.collided, "deadlocked": pr.deadlocked, "success_rate": pr.success_rate,
+                           "path_length": pr.path_length})
+            rows.append({"env": pr.env, "spacing": pr.spacing, "agents": pr.agents, "variant": variant,
+                         "collided": m["collided"], "deadlocked": m["deadlocked"],
+                         "success_rate": m["success_rate"], "path_length": m["path_length"],
+                         "makespan": m.get("makespan"), "min_separation": m.get("min_separation"),
+                         "wall_time": m.get("wall_time"), "paper": paper})
+    return rows
+
+
+def _f(v, fmt: str) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return format(v, fmt)
+
+
+def format_table(rows: list[dict]) -> str:
+    """Side by side with the paper: AD*/independent collided and path length; proposed/full deadlocked,
+    collided, SR, path length (ours / paper's)."""
+    by = {(r["env"], r["spacing"], r["agents"], r["variant"]): r for r in rows}
+    head = (f"{'env':<5}{'spacing':>8}{'agents':>7} | {'indep. collided':>16}{'path m':>14} | "
+            f"{'deadlocked':>11}{'collided':>10}{'SR':>12}{'path m':>14}")
+    lines = ["ours / paper", head, "-" * len(head)]
+    for pr in PAPER_TABLE_I:
+        ind = by.get((pr.env, pr.spacing, pr.agents, "independent"))
+        full = by.get((pr.env, pr.spacing, pr.agents, "full"))
+        if ind is None and full is None:
+            continue
+        left = (f"{_f(ind and ind['collided'], 'd'):>7} / {pr.ad_collided:<6}"
+                f"{_f(ind and ind['path_length'], '.2f'):>7} / {pr.ad_path_length:<5.2f}")
+        right = (f"{_f(full and full['deadlocked'], 'd'):>4} / {pr.deadlocked:<4}"
+                 f"{_f(full and full['collided'], 'd'):>4} / {pr.collided:<3}"
+                 f"{_f(full and full['success_rate'], '.2f'):>5} / {pr.success_rate:<4.2f}"
+                 f"{_f(full and full['path_length'], '.2f'):>7} / {pr.path_length:<5.2f}")
+        lines.append(f"{pr.env:<5}{pr.spacing:>6.0f} m{pr.agents:>7} | {left} | {right}")
+    return "\n".join(lines)
