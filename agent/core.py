@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from shapely.geometry import Point
 
 from agent.bvc import HalfPlanes, buffered_voronoi_cell, furthest_inside_along_path
 from agent.congestion import CongestionParams, Neighbours, choose, congestion_terms, positions_at, sample_times
@@ -30,7 +31,8 @@ from agent.planner import CostToGo, Path, Planner
 from world.corridors import Corridor
 from world.errors import PlanningError
 from world.geometry import ClearanceGrid
-from world.messages import Beacon, Command, ReservationReply, ReservationRequest, RobotState
+from world.messages import (ARRIVED, DRIVING, WAITING, Beacon, Command, ReservationReply, ReservationRequest,
+                            RobotState)
 from world.scenario import AgentSpec, Scenario
 
 VARIANTS = ("independent", "bvc", "congestion", "full")
@@ -54,12 +56,15 @@ class AgentConfig:
     lag_aware: bool = True  # inflate each neighbour's buffer by v_max x (age of its beacon); else by one tick
     replan_deviation: float = 0.6  # re-extract the path when the robot is this far from it (m)
     candidate_steps: int = 14  # lattice steps of each candidate path scored by the congestion metric
-    # Deadlock resolution, the right-hand rule of the BVC method (Zhou et al. 2017, the paper's BVC reference):
-    # a robot that has not advanced along its path for ``stuck_time`` while a neighbour bounds its cell steps to
-    # the right of the line towards that neighbour for up to ``detour_time``. Two robots blocking each other both
-    # turn right, which breaks the symmetry that stops them.
-    stuck_time: float = 1.5
+    # Deadlock resolution. A robot that has not advanced along its path for ``stuck_time`` (while not holding
+    # for a corridor) yields: the neighbours blocking it that have priority (a lower id) or have arrived become
+    # temporary obstacles for ``yield_time`` and it replans around them, as the paper does for reserved
+    # corridors. When no such path exists it falls back on the right-hand rule of the BVC method (Zhou et al.
+    # 2017): it steps to the right of the line towards its nearest neighbour for up to ``detour_time``.
+    stuck_time: float = 2.0
     stuck_progress: float = 0.05  # m of path progress that counts as advancing
+    yield_gap: float = 0.6  # neighbours closer than this (gap between disks, m) count as blocking
+    yield_time: float = 6.0
     detour_distance: float = 0.8
     detour_time: float = 3.0
 
@@ -109,7 +114,8 @@ class AgentCore:
         self.clearance = clearance
         self.client = CorridorClient(agent.id, corridors, config.corridor) if config.variant == "full" else None
         self.neighbours: dict[int, Beacon] = {}
-        self.field: CostToGo = self.planner.cost_to_go(self.goal, tolerance=config.goal_tolerance)
+        self.base_field: CostToGo = self.planner.cost_to_go(self.goal, tolerance=config.goal_tolerance)
+        self.field: CostToGo = self.base_field
         self.path: Path | None = None
         self.path_id = 0
         self.progress = 0
@@ -121,7 +127,9 @@ class AgentCore:
         self.last_costs: np.ndarray | None = None
         self._advance_mark = (0.0, -1.0)  # (time, path arc length) when the robot last advanced
         self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
+        self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
         self.detours = 0
+        self.yields = 0
 
     # ------------------------------------------------------------------ paths
     def _set_path(self, path: Path) -> None:
@@ -133,7 +141,12 @@ class AgentCore:
     def _plan_from(self, pose: np.ndarray) -> None:
         s = self.lattice.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
         if not self.field.reachable(s):
-            raise PlanningError(f"agent {self.id}: goal unreachable from its state")
+            # the robot stands inside a temporary obstacle (a neighbour it yielded to moved, it was pushed into
+            # a blocked corridor's mouth): plan on the field without temporary obstacles
+            self._yield = None
+            self.field = self.base_field
+            if not self.field.reachable(s):
+                raise PlanningError(f"agent {self.id}: goal unreachable from its state")
         self._set_path(self.planner.extract_path(s, self.field))
 
     def _update_progress(self, xy: np.ndarray) -> float:
@@ -145,9 +158,16 @@ class AgentCore:
         self.progress = lo + k
         return float(d[k])
 
-    def _recompute_field(self, pose: np.ndarray) -> None:
-        """Goal field around the corridors that are temporary obstacles now (Case 3)."""
+    def _blocked_geoms(self) -> tuple:
+        """Temporary obstacles now: corridors reserved the other way (Case 3) and neighbours yielded to."""
         blocked = tuple(self._corridor_by_id[c].polygon for c in self.client.blocked()) if self.client else ()
+        if self._yield is not None:
+            blocked += self._yield[0]
+        return blocked
+
+    def _recompute_field(self, pose: np.ndarray) -> bool:
+        """Goal field around the temporary obstacles; False (field unchanged) when they cut the robot off."""
+        blocked = self._blocked_geoms()
         field_ = self.planner.cost_to_go(self.goal, blocked=blocked, tolerance=self.cfg.goal_tolerance)
         s = self.lattice.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
         if field_.reachable(s):
@@ -155,8 +175,9 @@ class AgentCore:
             self.waiting = False
             self._set_path(self.planner.extract_path(s, field_))
             self.replans += 1
-        else:
-            self.waiting = True  # every route is blocked: keep the path, hold before the entry, retry later
+            return True
+        self.waiting = self.client is not None and bool(self.client.blocked())
+        return False
 
     # ------------------------------------------------------------------ congestion (Algorithm 2)
     def _congestion_replan(self, pose: np.ndarray, nb: Neighbours) -> None:
@@ -184,18 +205,20 @@ class AgentCore:
             self.replans += 1
 
     # ------------------------------------------------------------------ the tick
-    def _neighbour_arrays(self, t: float, xy: np.ndarray) -> tuple[Neighbours, np.ndarray]:
+    def _neighbour_arrays(self, t: float, xy: np.ndarray) -> tuple[Neighbours, np.ndarray, np.ndarray]:
+        """Neighbours heard recently within the sensing radius; their beacons' ages; rows of (id, status)."""
         rows = []
         for rid, b in sorted(self.neighbours.items()):
             if t - b.t > self.cfg.beacon_timeout:
                 continue
             if math.hypot(b.x - xy[0], b.y - xy[1]) > self.cfg.sensing_radius:
                 continue
-            rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t))
+            rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t, rid,
+                         b.status, abs(b.v)))
         if not rows:
-            return Neighbours.empty(), np.zeros(0)
+            return Neighbours.empty(), np.zeros(0), np.zeros((0, 3))
         a = np.asarray(rows, dtype=np.float64)
-        return Neighbours(a[:, 0:2], a[:, 2:4], a[:, 4]), a[:, 5]
+        return Neighbours(a[:, 0:2], a[:, 2:4], a[:, 4]), a[:, 5], a[:, 6:9]
 
     def step(self, obs: Observation) -> Action:
         """One tick of the robot (see the module docstring)."""
@@ -210,7 +233,8 @@ class AgentCore:
                     self.neighbours[b.robot] = b
         requests: list[ReservationRequest] = []
         self.seq += 1
-        beacon = Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius)
+        status = ARRIVED if self.arrived else (WAITING if self.waiting else DRIVING)
+        beacon = Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius, status)
         if not self.arrived and math.hypot(st.x - self.goal[0], st.y - self.goal[1]) <= cfg.goal_tolerance:
             self.arrived = True
             if self.client:
@@ -223,7 +247,10 @@ class AgentCore:
             self._plan_from(pose)
         if self._update_progress(pose[:2]) > cfg.replan_deviation:
             self._plan_from(pose)
-        nb, age = self._neighbour_arrays(t, pose[:2])
+        nb, age, who = self._neighbour_arrays(t, pose[:2])
+        if self._yield is not None and t >= self._yield[1]:
+            self._yield = None
+            self._recompute_field(pose)
 
         stop_index = None
         if self.client is not None:
@@ -249,10 +276,14 @@ class AgentCore:
         cell: HalfPlanes | None = None
         if cfg.variant != "independent" and len(nb):
             lag = np.maximum(age, cfg.dt) if cfg.lag_aware else np.full(len(nb), cfg.dt)
-            cell = buffered_voronoi_cell(pose[:2], cfg.robot_radius, nb.p, nb.r, cfg.limits.v_max * lag)
+            # how far each neighbour can have moved since its beacon: its speed then, accelerating at a_max,
+            # never above v_max
+            reach = np.minimum(cfg.limits.v_max, who[:, 2] + cfg.limits.a_max * lag) * lag
+            cell = buffered_voronoi_cell(pose[:2], cfg.robot_radius, nb.p, nb.r, reach,
+                                         self_id=self.id, neighbour_ids=who[:, 0].astype(np.int64))
 
         target = self._target(pose, cell, stop_index)
-        target = self._right_hand_rule(t, pose, cell, nb, stop_index, target)
+        target = self._resolve_deadlock(t, pose, cell, nb, who, stop_index, target)
         clearance = self._clearance_fn()
         v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, clearance)
         telemetry = {"path_id": self.path_id, "progress": self.progress, "neighbours": len(nb),
@@ -278,9 +309,9 @@ class AgentCore:
             return np.array(self.goal)
         return np.array([path.x[last], path.y[last]])
 
-    def _right_hand_rule(self, t: float, pose: np.ndarray, cell: HalfPlanes | None, nb: Neighbours,
-                         stop_index: int | None, target: np.ndarray) -> np.ndarray:
-        """Deadlock resolution (see ``AgentConfig.stuck_time``): the detour target while a detour runs."""
+    def _resolve_deadlock(self, t: float, pose: np.ndarray, cell: HalfPlanes | None, nb: Neighbours,
+                          who: np.ndarray, stop_index: int | None, target: np.ndarray) -> np.ndarray:
+        """Deadlock resolution (see ``AgentConfig.stuck_time``): yield and replan, or the right-hand detour."""
         cfg = self.cfg
         s_now = float(self.path.s[self.progress])
         mark_t, mark_s = self._advance_mark
@@ -295,12 +326,27 @@ class AgentCore:
             self._advance_mark = (t, s_now)
         if cell is None or not len(nb) or t - self._advance_mark[0] < cfg.stuck_time:
             return target
+        self._advance_mark = (t, s_now)
+        gap = np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1]) - nb.r - cfg.robot_radius
+        yield_to = (gap < cfg.yield_gap) & ((who[:, 0] < self.id) | (who[:, 1] == ARRIVED))
+        if yield_to.any() and self._yield is None:
+            d = gap[yield_to] + nb.r[yield_to] + cfg.robot_radius
+            disks = tuple(Point(float(x), float(y)).buffer(float(max(0.05, min(r + cfg.robot_radius + 0.15,
+                                                                                   dd - 0.1))), 8)
+                          for (x, y), r, dd in zip(nb.p[yield_to], nb.r[yield_to], d))
+            self._yield = (disks, t + cfg.yield_time)
+            self.yields += 1
+            if self._recompute_field(pose):
+                return self._target(pose, cell, stop_index)
+            self._yield = None
         j = int(np.argmin(np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1])))
         a = nb.p[j] - pose[:2]
         a /= max(float(np.hypot(*a)), 1e-9)
         # to the right of the line towards the neighbour; where a wall stands there, back away from the
         # neighbour instead, and only then to the left
-        options = (np.array([a[1], -a[0]]), -a, np.array([-a[1], a[0]]))
+        # (each tilted away from the neighbour: sliding exactly along the cell's boundary leaves no room to move)
+        right, left = np.array([a[1], -a[0]]) - 0.6 * a, np.array([-a[1], a[0]]) - 0.6 * a
+        options = (right / np.linalg.norm(right), -a, left / np.linalg.norm(left))
         goal = pose[:2]
         for direction in options:
             cand = pose[:2] + cfg.detour_distance * direction

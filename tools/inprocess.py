@@ -72,7 +72,7 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     inbox_r: dict[int, list] = {i: [] for i in cores}
     tick_ms: list[float] = []
     stalled = np.zeros(len(ids), bool)
-    base_fields = {i: core.field for i, core in cores.items()}
+    base_fields = {i: core.base_field for i, core in cores.items()}
     per_second = max(1, int(round(1.0 / dt)))
     for k in range(n_ticks):
         t = k * dt

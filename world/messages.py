@@ -23,6 +23,7 @@ OPS = (BOOK, EXTEND, RELEASE)
 GRANTED, DENIED, RELEASED, ERROR = "granted", "denied", "released", "error"
 STATUSES = (GRANTED, DENIED, RELEASED, ERROR)
 FORWARD, BACKWARD = 1, -1  # along a corridor's centreline from ends[0] to ends[1], or the other way
+DRIVING, ARRIVED, WAITING = 0, 1, 2  # a beacon's status: on its way, at its goal, holding for a corridor
 
 
 class MessageError(VoronavError):
@@ -43,6 +44,7 @@ class Beacon:
     v: float
     omega: float
     radius: float
+    status: int = DRIVING
 
 
 @dataclass(frozen=True)
