@@ -65,6 +65,9 @@ class AgentConfig:
     stuck_progress: float = 0.05  # m of path progress that counts as advancing
     yield_gap: float = 0.6  # neighbours closer than this (gap between disks, m) count as blocking
     yield_time: float = 6.0
+    wait_factor: float = 1.0  # Case 3: a detour is taken when it costs at most this x the wait (see above)
+    queue_radius: float = 2.5  # near a corridor entry, give way to robots closer to it (m)
+    wait_offset: float = 0.9  # waiting for a corridor: stand this far to the side of the path's stop point (m)
     detour_distance: float = 0.8
     detour_time: float = 3.0
 
@@ -165,12 +168,23 @@ class AgentCore:
             blocked += self._yield[0]
         return blocked
 
-    def _recompute_field(self, pose: np.ndarray) -> bool:
-        """Goal field around the temporary obstacles; False (field unchanged) when they cut the robot off."""
+    def _recompute_field(self, pose: np.ndarray, t: float) -> bool:
+        """Goal field around the temporary obstacles; False (field unchanged) when the robot waits instead.
+
+        Case 3 with a choice the paper leaves open: a robot denied a corridor takes the route around it only if
+        that route costs no more than waiting for the corridor to free up (``wait_factor`` x the wait) plus the
+        current route; otherwise, and when every route is blocked, it waits clear of the entry.
+        """
         blocked = self._blocked_geoms()
         field_ = self.planner.cost_to_go(self.goal, blocked=blocked, tolerance=self.cfg.goal_tolerance)
         s = self.lattice.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
-        if field_.reachable(s):
+        alt = float(field_.cost[s])
+        wait = 0.0
+        if self.client is not None and self.client.blocked_until:
+            wait = max(0.0, max(self.client.blocked_until.values()) - t)
+        here = float(self.field.cost[s]) if self.field.reachable(s) else math.inf
+        worth = not self.client or not self.client.blocked_until or alt <= here + self.cfg.wait_factor * wait
+        if np.isfinite(alt) and worth:
             self.field = field_
             self.waiting = False
             self._set_path(self.planner.extract_path(s, field_))
@@ -250,14 +264,14 @@ class AgentCore:
         nb, age, who = self._neighbour_arrays(t, pose[:2])
         if self._yield is not None and t >= self._yield[1]:
             self._yield = None
-            self._recompute_field(pose)
+            self._recompute_field(pose, t)
 
         stop_index = None
         if self.client is not None:
             out = self.client.update(t, self.path, self.path_id, self.progress, (st.x, st.y), list(obs.replies))
             requests += out.requests
             if out.blocked_changed:
-                self._recompute_field(pose)
+                self._recompute_field(pose, t)
                 out2 = self.client.update(t, self.path, self.path_id, self.progress, (st.x, st.y), [])
                 requests += out2.requests
                 stop_index = out2.stop_index
@@ -272,6 +286,9 @@ class AgentCore:
                 out = self.client.update(t, self.path, self.path_id, self.progress, (st.x, st.y), [])
                 requests += out.requests
                 stop_index = out.stop_index
+
+        if self.client is not None:
+            stop_index = self._mouth_queue(pose, nb, who, stop_index)
 
         cell: HalfPlanes | None = None
         if cfg.variant != "independent" and len(nb):
@@ -291,10 +308,47 @@ class AgentCore:
                                                                                      float(target[1]))}
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
 
+    def _mouth_queue(self, pose: np.ndarray, nb: Neighbours, who: np.ndarray, stop_index: int | None
+                     ) -> int | None:
+        """Near the entry of the next corridor, hold while another robot on its way is closer to that entry:
+        robots converging on a mouth go in one at a time instead of jamming it side by side."""
+        path = self.path
+        nxt = [cr for cr in self.client.crossings(path, self.path_id) if cr.entry_index >= self.progress]
+        if not nxt or not len(nb):
+            return stop_index
+        e = np.array([path.x[nxt[0].entry_index], path.y[nxt[0].entry_index]])
+        d_me = float(np.hypot(*(pose[:2] - e)))
+        if d_me > self.cfg.queue_radius:
+            return stop_index
+        d = np.hypot(nb.p[:, 0] - e[0], nb.p[:, 1] - e[1])
+        moving = (who[:, 1] == DRIVING)
+        ahead = moving & ((d < d_me - 0.1) | ((np.abs(d - d_me) <= 0.1) & (who[:, 0] < self.id)))
+        if np.any(ahead & (d < self.cfg.queue_radius)):
+            return self.progress if stop_index is None else min(stop_index, self.progress)
+        return stop_index
+
+    def _waiting_spot(self, stop_index: int) -> np.ndarray:
+        """Where to wait for a corridor: beside the path's stop point, clear of the entry, right side first."""
+        path = self.path
+        k = int(np.clip(stop_index, 0, path.x.size - 1))
+        p = np.array([path.x[k], path.y[k]])
+        j = min(path.x.size - 1, k + 5)
+        d = np.array([path.x[j] - path.x[max(0, k - 5)], path.y[j] - path.y[max(0, k - 5)]])
+        if np.hypot(*d) < 1e-9:
+            return p
+        d /= np.hypot(*d)
+        for side in (np.array([d[1], -d[0]]), np.array([-d[1], d[0]])):
+            q = p + self.cfg.wait_offset * side
+            if self.clearance is None or float(self.clearance.lookup(q[0], q[1])) >= self.cfg.robot_radius + 0.15:
+                return q
+        return p
+
     def _target(self, pose: np.ndarray, cell: HalfPlanes | None, stop_index: int | None) -> np.ndarray:
         """Algorithm 1: the point ``lookahead`` ahead on the path, no further than the path stays in the cell and
         never past the corridor stop point."""
         path = self.path
+        if self.waiting and stop_index is not None:
+            return self._waiting_spot(stop_index)
         s_here = path.s[self.progress]
         last = int(np.searchsorted(path.s, s_here + self.cfg.control.lookahead, side="right") - 1)
         last = max(self.progress, min(last, path.x.size - 1))
@@ -336,7 +390,7 @@ class AgentCore:
                           for (x, y), r, dd in zip(nb.p[yield_to], nb.r[yield_to], d))
             self._yield = (disks, t + cfg.yield_time)
             self.yields += 1
-            if self._recompute_field(pose):
+            if self._recompute_field(pose, t):
                 return self._target(pose, cell, stop_index)
             self._yield = None
         j = int(np.argmin(np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1])))
@@ -361,4 +415,5 @@ class AgentCore:
         grid = self.clearance
         if grid is None:
             return None
-        return lambda x, y: float(grid.lookup(x, y))
+        slack = grid.resolution  # the raster's clearance can be off by about a cell: keep that much more
+        return lambda x, y: float(grid.lookup(x, y)) - slack

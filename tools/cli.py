@@ -91,6 +91,64 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_metrics(m: dict, title: str) -> None:
+    rows = [("agents", m["agents"]), ("arrived", m["arrived"]), ("collided", m["collided"]),
+            ("deadlocked", m["deadlocked"]), ("success rate", m["success_rate"]),
+            ("path length (m)", m["path_length"]), ("makespan (s)", m["makespan"]),
+            ("mean time to goal (s)", m["mean_time_to_goal"]), ("min separation (m)", m["min_separation"]),
+            ("replans", m["replans"]), ("bookings granted/denied", f"{m['bookings_granted']}/{m['bookings_denied']}"),
+            ("agent tick p50/p99 (ms)", f"{m['tick_p50_ms']:.2f}/{m['tick_p99_ms']:.2f}"),
+            ("sim / wall time (s)", f"{m['sim_time']:.1f} / {m['wall_time']:.1f}")]
+    print(title)
+    for k, v in rows:
+        if isinstance(v, float):
+            v = f"{v:.3f}"
+        print(f"  {k:<26}{'-' if v is None else v}")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from tools.inprocess import run_inprocess
+    from tools.plots import trajectory_figure
+    from tools.progress import RunProgress
+    from world.corridors import detect_corridors
+    from world.scenario import load_scenario
+
+    if not args.inprocess:
+        raise VoronavError("the fleet runtime (one process per robot over Zenoh) is not built yet: "
+                           "run with --inprocess")
+    sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing, variant=args.variant,
+                       seed=args.seed)
+    with RunProgress(sc.time_limit, len(sc.agents), disable=args.json) as bar:
+        result = run_inprocess(sc, variant=args.variant, progress=bar.update)
+    m = result.metrics.to_dict()
+    m["variant"] = result.variant
+    if args.output:
+        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+        png = trajectory_figure(sc.world, corridors, result.poses, sc.robot.radius,
+                                f"{sc.name} · {result.variant} · {len(sc.agents)} agents · SR "
+                                f"{result.metrics.success_rate:.2f}", Path(args.output),
+                                collided=result.final_collided, arrived=result.final_arrived)
+        m["png"] = str(png)
+    _print_metrics(m, f"{sc.name}: {len(sc.agents)} agents, variant {result.variant} (in-process)")
+    if args.output:
+        print(f"wrote {m['png']}")
+    if args.json:
+        print(json.dumps(m))
+    return 0
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    from tools.table import format_table, run_table
+
+    if not args.inprocess:
+        raise VoronavError("the fleet runtime is not built yet: run the table with --inprocess")
+    rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.json)
+    print(format_table(rows))
+    if args.json:
+        print(json.dumps({"rows": rows}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="voronav", description="Dense multi-robot navigation: lattice planning, "
                                      "Buffered Voronoi Cells, congestion replanning, corridor reservation.")
@@ -108,6 +166,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = scen.add_parser("check", help="validate a scenario, including that every goal is reachable")
     _scenario_args(p)
     p.set_defaults(func=cmd_scenario_check)
+
+    p = sub.add_parser("run", help="run a scenario and print the paper-style metrics")
+    p.add_argument("scenario", nargs="?", default="env1", help="built-in name or TOML path (default env1)")
+    p.add_argument("--agents", type=_positive_int, help="agent count (generator-based agents only)")
+    p.add_argument("--spacing", type=_positive_float, help="vertical spacing of the rows, m (generator only)")
+    p.add_argument("--variant", choices=("independent", "bvc", "congestion", "full"),
+                   help="method or ablation (default: the scenario's, normally full)")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--inprocess", action="store_true", help="step every core in this process (lockstep)")
+    p.add_argument("-o", "--output", help="write a PNG of the robots' paths")
+    p.add_argument("--json", action="store_true", help="also print the metrics as one JSON object on the last line")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("table", help="the paper's Table I: every row for independent and full")
+    p.add_argument("--inprocess", action="store_true", help="run every row in-process")
+    p.add_argument("--jobs", type=_positive_int, default=2, help="runs in parallel (default 2)")
+    p.add_argument("--rows", help="only these rows, e.g. env1:4:20,env2:2:40")
+    p.add_argument("--variants", default="independent,full", help="comma-separated (default independent,full)")
+    p.add_argument("--json", action="store_true", help="also print {\"rows\": [...]} as JSON on the last line")
+    p.set_defaults(func=cmd_table)
 
     bench = sub.add_parser("bench", help="benchmarks that print figures").add_subparsers(dest="what", required=True)
     p = bench.add_parser("planner", help="lattice build, cost-to-go, path extraction, successor lookup, ARA*")

@@ -40,6 +40,8 @@ class RunResult:
     times: np.ndarray  # (T,)
     poses: np.ndarray  # (T, N, 3)
     ids: np.ndarray  # (N,)
+    final_arrived: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    final_collided: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     events: list[Event] = field(default_factory=list)
     replans: dict[int, int] = field(default_factory=dict)
 
@@ -127,7 +129,8 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
         "messages_dropped": beacons.stats.dropped + resv.stats.dropped,
     }
     metrics = recorder.finish(state, stalled, {**counters, "tick_ms": tick_ms}, time.perf_counter() - wall0)
-    return RunResult(scenario, cfg.variant, metrics, np.asarray(times), np.stack(poses), ids, events,
+    return RunResult(scenario, cfg.variant, metrics, np.asarray(times), np.stack(poses), ids,
+                     np.asarray(state.arrived).copy(), np.asarray(state.collided).copy(), events,
                      {i: c.replans for i, c in cores.items()})
 
 

@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import math
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+
+from world.errors import VoronavError
 
 
 @dataclass(frozen=True)
@@ -40,14 +45,19 @@ TABLE_VARIANTS = ("independent", "full")
 def table_rows(results: dict[tuple[str, float, int, str], dict]) -> list[dict]:
     """The JSON rows: one per (row of Table I, variant) with our metrics and the paper's figures beside them."""
     rows = []
+    variants = sorted({k[3] for k in results}, key=lambda v: ("independent", "bvc", "congestion", "full").index(v))
     for pr in PAPER_TABLE_I:
-        for variant in TABLE_VARIANTS:
+        for variant in variants:
             m = results.get((pr.env, pr.spacing, pr.agents, variant))
             if m is None:
                 continue
-            paper = ({"collided": pr.ad_collided, "path_length": pr.ad_path_length} if variant == "independent"
-                     else {"collided": pr.collided, "deadlocked": pr.deadlocked, "success_rate": pr.success_rate,
-                           "path_length": pr.path_length})
+            if variant == "independent":
+                paper = {"collided": pr.ad_collided, "path_length": pr.ad_path_length}
+            elif variant == "full":
+                paper = {"collided": pr.collided, "deadlocked": pr.deadlocked, "success_rate": pr.success_rate,
+                         "path_length": pr.path_length}
+            else:
+                paper = None  # the paper reports no ablations
             rows.append({"env": pr.env, "spacing": pr.spacing, "agents": pr.agents, "variant": variant,
                          "collided": m["collided"], "deadlocked": m["deadlocked"],
                          "success_rate": m["success_rate"], "path_length": m["path_length"],
@@ -82,3 +92,63 @@ def format_table(rows: list[dict]) -> str:
                  f"{_f(full and full['path_length'], '.2f'):>7} / {pr.path_length:<5.2f}")
         lines.append(f"{pr.env:<5}{pr.spacing:>6.0f} m{pr.agents:>7} | {left} | {right}")
     return "\n".join(lines)
+
+
+def _parse_rows(only: str | None) -> list[PaperRow]:
+    if not only:
+        return list(PAPER_TABLE_I)
+    wanted = []
+    for item in only.split(","):
+        parts = item.strip().split(":")
+        try:
+            env, spacing, agents = parts[0], float(parts[1]), int(parts[2])
+        except (IndexError, ValueError):
+            raise VoronavError(f"--rows: {item!r} is not ENV:SPACING:AGENTS (e.g. env1:4:20)") from None
+        match = [r for r in PAPER_TABLE_I if (r.env, r.spacing, r.agents) == (env, spacing, agents)]
+        if not match:
+            known = ", ".join(f"{r.env}:{r.spacing:g}:{r.agents}" for r in PAPER_TABLE_I)
+            raise VoronavError(f"--rows: {item!r} is not a row of Table I; rows: {known}")
+        wanted += match
+    return wanted
+
+
+def _one_run(env: str, spacing: float, agents: int, variant: str) -> dict:
+    from tools.inprocess import run_inprocess
+    from world.scenario import load_scenario
+
+    result = run_inprocess(load_scenario(env, agents=agents, spacing=spacing), variant=variant)
+    return result.metrics.to_dict()
+
+
+def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "independent,full",
+              progress: bool = True) -> list[dict]:
+    """Run the chosen rows of Table I for the chosen variants, ``jobs`` runs at a time, with a progress bar."""
+    from tqdm import tqdm
+
+    chosen = [v.strip() for v in variants.split(",") if v.strip()]
+    bad = [v for v in chosen if v not in ("independent", "bvc", "congestion", "full")]
+    if bad or not chosen:
+        raise VoronavError(f"--variants: unknown {bad or variants!r}; known: independent, bvc, congestion, full")
+    work = [(r.env, r.spacing, r.agents, v) for r in _parse_rows(only) for v in chosen]
+    work.sort(key=lambda w: -w[2])  # the longest runs first keeps both workers busy to the end
+    results: dict[tuple[str, float, int, str], dict] = {}
+    bar = tqdm(total=len(work), unit="run", disable=not progress, file=sys.stderr)
+    if jobs <= 1:
+        for w in work:
+            bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
+            results[w] = _one_run(*w)
+            bar.update(1)
+    else:
+        ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads or sessions
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            futures = {pool.submit(_one_run, *w): w for w in work}
+            for fut in as_completed(futures):
+                w = futures[fut]
+                results[w] = fut.result()
+                bar.set_postfix_str(f"done {w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
+                bar.update(1)
+    bar.close()
+    rows = table_rows(results)
+    global_order = {(r.env, r.spacing, r.agents): i for i, r in enumerate(PAPER_TABLE_I)}
+    rows.sort(key=lambda r: (global_order[(r["env"], r["spacing"], r["agents"])], r["variant"] != "independent"))
+    return rows
