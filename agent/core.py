@@ -66,8 +66,8 @@ class AgentConfig:
     yield_gap: float = 0.6  # neighbours closer than this (gap between disks, m) count as blocking
     yield_time: float = 6.0
     wait_factor: float = 1.0  # Case 3: a detour is taken when it costs at most this x the wait (see above)
-    queue_radius: float = 2.5  # near a corridor entry, give way to robots closer to it (m)
-    wait_offset: float = 0.9  # waiting for a corridor: stand this far to the side of the path's stop point (m)
+    queue_radius: float = 2.0  # near a corridor entry, give way to robots closer to it (m)
+    wait_offset: float = 1.2  # waiting for a corridor: stand this far to the side of the path's stop point (m)
     detour_distance: float = 0.8
     detour_time: float = 3.0
 
@@ -131,6 +131,7 @@ class AgentCore:
         self._advance_mark = (0.0, -1.0)  # (time, path arc length) when the robot last advanced
         self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
         self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
+        self._retreat: np.ndarray | None = None  # making room at a corridor mouth for the robot ahead
         self.detours = 0
         self.yields = 0
 
@@ -287,6 +288,7 @@ class AgentCore:
                 requests += out.requests
                 stop_index = out.stop_index
 
+        self._retreat = None
         if self.client is not None:
             stop_index = self._mouth_queue(pose, nb, who, stop_index)
 
@@ -301,6 +303,8 @@ class AgentCore:
 
         target = self._target(pose, cell, stop_index)
         target = self._resolve_deadlock(t, pose, cell, nb, who, stop_index, target)
+        if self._retreat is not None:
+            target = self._retreat
         clearance = self._clearance_fn()
         v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, clearance)
         telemetry = {"path_id": self.path_id, "progress": self.progress, "neighbours": len(nb),
@@ -310,22 +314,37 @@ class AgentCore:
 
     def _mouth_queue(self, pose: np.ndarray, nb: Neighbours, who: np.ndarray, stop_index: int | None
                      ) -> int | None:
-        """Near the entry of the next corridor, hold while another robot on its way is closer to that entry:
-        robots converging on a mouth go in one at a time instead of jamming it side by side."""
+        """One robot at a time near a corridor's mouth: within ``queue_radius`` of the next entry only the robot
+        closest to it may drive; the others hold at the edge of that zone (or where they are, if already in it,
+        backing away from a robot ahead that they are in the way of). Robots coming out of the corridor are in
+        the zone too, so the crowd waiting to go in leaves them a lane."""
         path = self.path
         nxt = [cr for cr in self.client.crossings(path, self.path_id) if cr.entry_index >= self.progress]
         if not nxt or not len(nb):
             return stop_index
-        e = np.array([path.x[nxt[0].entry_index], path.y[nxt[0].entry_index]])
+        zone = self.cfg.queue_radius
+        entry = nxt[0].entry_index
+        e = np.array([path.x[entry], path.y[entry]])
         d_me = float(np.hypot(*(pose[:2] - e)))
-        if d_me > self.cfg.queue_radius:
+        if d_me > zone + 2.0:
             return stop_index
         d = np.hypot(nb.p[:, 0] - e[0], nb.p[:, 1] - e[1])
-        moving = (who[:, 1] == DRIVING)
-        ahead = moving & ((d < d_me - 0.1) | ((np.abs(d - d_me) <= 0.1) & (who[:, 0] < self.id)))
-        if np.any(ahead & (d < self.cfg.queue_radius)):
-            return self.progress if stop_index is None else min(stop_index, self.progress)
-        return stop_index
+        moving = who[:, 1] == DRIVING
+        ahead = moving & (d < zone) & ((d < d_me - 0.1) | ((np.abs(d - d_me) <= 0.1) & (who[:, 0] < self.id)))
+        if not np.any(ahead):
+            return stop_index
+        if d_me >= zone:
+            edge = path.s[entry] - zone
+            hold = int(max(self.progress, np.searchsorted(path.s, edge, side="right") - 1))
+        else:
+            hold = self.progress
+            gap = np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1]) - nb.r - self.cfg.robot_radius
+            close = ahead & (gap < 0.35)
+            if np.any(close):
+                j = int(np.flatnonzero(close)[np.argmin(gap[close])])
+                away = pose[:2] - nb.p[j]
+                self._retreat = pose[:2] + 0.6 * away / max(float(np.hypot(*away)), 1e-9)
+        return hold if stop_index is None else min(stop_index, hold)
 
     def _waiting_spot(self, stop_index: int) -> np.ndarray:
         """Where to wait for a corridor: beside the path's stop point, clear of the entry, right side first."""
@@ -415,5 +434,12 @@ class AgentCore:
         grid = self.clearance
         if grid is None:
             return None
-        slack = grid.resolution  # the raster's clearance can be off by about a cell: keep that much more
-        return lambda x, y: float(grid.lookup(x, y)) - slack
+        world = self.lattice.world
+        near = self.cfg.robot_radius + 2 * grid.resolution
+
+        def clearance(x: float, y: float) -> float:
+            # the raster answers far from obstacles; close to them, where its error of about a cell matters
+            # (a robot squeezing round a corridor's corner), the exact distance does
+            c = float(grid.lookup(x, y))
+            return c if c > near else float(world.distance_to_obstacles(x, y))
+        return clearance

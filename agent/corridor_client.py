@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
+from shapely.geometry import Point
 
 from agent.planner import Path
 from world.corridors import Corridor
@@ -25,12 +26,13 @@ class CorridorParams:
     """When to book, for how long, and how far from the entry to wait."""
 
     reserve_distance: float = 6.0  # book when the entry is this close along the path (m)
-    standoff: float = 1.2  # without a grant, stop this far before the entry (m)
+    standoff: float = 2.0  # without a grant, stop this far before the entry (m)
     slack: float = 1.5  # estimated traversal time is multiplied by this ...
     margin: float = 4.0  # ... and this many seconds added: the lease
     renew_before: float = 3.0  # extend when the lease ends within this many seconds
     retry_after: float = 1.5  # resend an unanswered request (same id) after this many seconds
     block_margin: float = 1.0  # a denied corridor stays blocked until the holder's "until" plus this
+    exit_clearance: float = 1.0  # keep a booking until this far out of the corridor, clear of its mouth (m)
 
 
 @dataclass(frozen=True)
@@ -175,10 +177,12 @@ class CorridorClient:
                     out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))
         # release bookings this path no longer needs: exited, or replanned elsewhere
         for cid, b in list(self.bookings.items()):
-            inside = self.corridors[cid].contains(*xy)
+            corridor = self.corridors[cid]
+            inside = corridor.contains(*xy)
             if inside:
                 b.entered = True
-            if cid not in wanted and not inside:
+            near = b.entered and corridor.polygon.distance(Point(xy)) < p.exit_clearance
+            if cid not in wanted and not inside and not near:
                 out.requests.append(self._request(t, RELEASE, cid, b.direction, t, t))
                 del self.bookings[cid]
         return out
