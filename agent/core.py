@@ -65,7 +65,8 @@ class AgentConfig:
     stuck_progress: float = 0.05  # m of path progress that counts as advancing
     yield_gap: float = 0.6  # neighbours closer than this (gap between disks, m) count as blocking
     yield_time: float = 6.0
-    wait_factor: float = 1.0  # Case 3: a detour is taken when it costs at most this x the wait (see above)
+    parked_margin: float = 0.15  # clearance kept from robots parked at their goals (m)
+    wait_factor: float = 0.5  # Case 3: a detour is taken when it costs at most this x the wait (see above)
     queue_radius: float = 2.0  # near a corridor entry, give way to robots closer to it (m)
     wait_offset: float = 1.2  # waiting for a corridor: stand this far to the side of the path's stop point (m)
     detour_distance: float = 0.8
@@ -132,6 +133,7 @@ class AgentCore:
         self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
         self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
         self._retreat: np.ndarray | None = None  # making room at a corridor mouth for the robot ahead
+        self._parked: dict[int, object] = {}  # robots at their goals near my path: static obstacles from now on
         self.detours = 0
         self.yields = 0
 
@@ -167,7 +169,7 @@ class AgentCore:
         blocked = tuple(self._corridor_by_id[c].polygon for c in self.client.blocked()) if self.client else ()
         if self._yield is not None:
             blocked += self._yield[0]
-        return blocked
+        return blocked + tuple(self._parked[k] for k in sorted(self._parked))
 
     def _recompute_field(self, pose: np.ndarray, t: float) -> bool:
         """Goal field around the temporary obstacles; False (field unchanged) when the robot waits instead.
@@ -263,6 +265,8 @@ class AgentCore:
         if self._update_progress(pose[:2]) > cfg.replan_deviation:
             self._plan_from(pose)
         nb, age, who = self._neighbour_arrays(t, pose[:2])
+        if cfg.variant != "independent" and self._plan_around_parked(pose, nb, who):
+            self._recompute_field(pose, t)
         if self._yield is not None and t >= self._yield[1]:
             self._yield = None
             self._recompute_field(pose, t)
@@ -312,6 +316,27 @@ class AgentCore:
                                                                                      float(target[1]))}
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
 
+    def _plan_around_parked(self, pose: np.ndarray, nb: Neighbours, who: np.ndarray) -> bool:
+        """Robots that have arrived never move again: once one stands near my remaining path, it becomes a
+        static obstacle of my planner (a disk of both radii plus ``parked_margin``), so my path goes round it
+        at a distance the cells allow instead of squeezing past. True when the set grew."""
+        parked = (who[:, 1] == ARRIVED) if len(nb) else np.zeros(0, bool)
+        grew = False
+        path = self.path
+        xs, ys = path.x[self.progress::4], path.y[self.progress::4]
+        for j in np.flatnonzero(parked):
+            rid = int(who[j, 0])
+            if rid in self._parked:
+                continue
+            reach = float(nb.r[j]) + self.cfg.robot_radius + self.cfg.parked_margin
+            px, py = float(nb.p[j, 0]), float(nb.p[j, 1])
+            if xs.size == 0 or float(np.min(np.hypot(xs - px, ys - py))) > reach + 0.2:
+                continue
+            mine = math.hypot(pose[0] - px, pose[1] - py)
+            self._parked[rid] = Point(px, py).buffer(max(0.05, min(reach, mine - 0.1)), 12)
+            grew = True
+        return grew
+
     def _mouth_queue(self, pose: np.ndarray, nb: Neighbours, who: np.ndarray, stop_index: int | None
                      ) -> int | None:
         """One robot at a time near a corridor's mouth: within ``queue_radius`` of the next entry only the robot
@@ -330,7 +355,8 @@ class AgentCore:
             return stop_index
         d = np.hypot(nb.p[:, 0] - e[0], nb.p[:, 1] - e[1])
         moving = who[:, 1] == DRIVING
-        ahead = moving & (d < zone) & ((d < d_me - 0.1) | ((np.abs(d - d_me) <= 0.1) & (who[:, 0] < self.id)))
+        # a strict order (distance to the entry, then id) so that exactly one robot in the zone drives
+        ahead = moving & (d < zone) & ((d < d_me) | ((d == d_me) & (who[:, 0] < self.id)))
         if not np.any(ahead):
             return stop_index
         if d_me >= zone:
@@ -339,7 +365,7 @@ class AgentCore:
         else:
             hold = self.progress
             gap = np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1]) - nb.r - self.cfg.robot_radius
-            close = ahead & (gap < 0.35)
+            close = ahead & (gap < 0.5)
             if np.any(close):
                 j = int(np.flatnonzero(close)[np.argmin(gap[close])])
                 away = pose[:2] - nb.p[j]
@@ -440,6 +466,8 @@ class AgentCore:
         def clearance(x: float, y: float) -> float:
             # the raster answers far from obstacles; close to them, where its error of about a cell matters
             # (a robot squeezing round a corridor's corner), the exact distance does
+            # (less 2 cm: the controller checks points of the tick's arc, the chord between them can pass a
+            # corner a little closer)
             c = float(grid.lookup(x, y))
-            return c if c > near else float(world.distance_to_obstacles(x, y))
+            return (c if c > near else float(world.distance_to_obstacles(x, y))) - 0.02
         return clearance

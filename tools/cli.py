@@ -118,7 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                            "run with --inprocess")
     sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing, variant=args.variant,
                        seed=args.seed)
-    with RunProgress(sc.time_limit, len(sc.agents), disable=args.json) as bar:
+    with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
         result = run_inprocess(sc, variant=args.variant, progress=bar.update)
     m = result.metrics.to_dict()
     m["variant"] = result.variant
@@ -142,7 +142,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 
     if not args.inprocess:
         raise VoronavError("the fleet runtime is not built yet: run the table with --inprocess")
-    rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.json)
+    rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.quiet)
     print(format_table(rows))
     if args.json:
         print(json.dumps({"rows": rows}))
@@ -177,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inprocess", action="store_true", help="step every core in this process (lockstep)")
     p.add_argument("-o", "--output", help="write a PNG of the robots' paths")
     p.add_argument("--json", action="store_true", help="also print the metrics as one JSON object on the last line")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (it goes to stderr)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("table", help="the paper's Table I: every row for independent and full")
@@ -185,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rows", help="only these rows, e.g. env1:4:20,env2:2:40")
     p.add_argument("--variants", default="independent,full", help="comma-separated (default independent,full)")
     p.add_argument("--json", action="store_true", help="also print {\"rows\": [...]} as JSON on the last line")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (it goes to stderr)")
     p.set_defaults(func=cmd_table)
 
     bench = sub.add_parser("bench", help="benchmarks that print figures").add_subparsers(dest="what", required=True)

@@ -41,21 +41,14 @@ def draw_map(ax, world: WorldMap, corridors: tuple[Corridor, ...] = (), *, label
     ax.set_ylabel("y (m)")
 
 
-def scenario_figure(world: WorldMap, corridors: tuple[Corridor, ...], starts, goals, radius: float,
-                    title: str, out: Path) -> Path:
-    """Write a PNG of the map, its corridors, and each agent's start (disk, numbered) and goal (cross)."""
+def _map_figure(world: WorldMap):
+    """A figure sized to the map's aspect ratio."""
     w, h = world.width, world.height
     scale = 9.0 / max(w, h)
-    fig, ax = plt.subplots(figsize=(max(4.0, w * scale) + 1.5, max(4.0, h * scale) + 0.8), dpi=130)
-    draw_map(ax, world, corridors)
-    cmap = plt.get_cmap("tab20")
-    for i, (s, g) in enumerate(zip(starts, goals)):
-        colour = cmap(i % 20)
-        ax.plot([s[0], g[0]], [s[1], g[1]], color=colour, linewidth=0.5, alpha=0.35)
-        ax.add_patch(Circle((s[0], s[1]), radius, facecolor=colour, edgecolor="black", linewidth=0.5))
-        ax.plot(g[0], g[1], marker="x", color=colour, markersize=5, markeredgewidth=1.5)
-        if len(starts) <= 60:
-            ax.text(s[0], s[1], str(i), ha="center", va="center", fontsize=4.5)
+    return plt.subplots(figsize=(max(4.0, w * scale) + 1.5, max(4.0, h * scale) + 0.8), dpi=130)
+
+
+def _save(fig, ax, title: str, out: Path) -> Path:
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     out = Path(out)
@@ -65,6 +58,22 @@ def scenario_figure(world: WorldMap, corridors: tuple[Corridor, ...], starts, go
     return out
 
 
+def scenario_figure(world: WorldMap, corridors: tuple[Corridor, ...], starts, goals, radius: float,
+                    title: str, out: Path) -> Path:
+    """Write a PNG of the map, its corridors, and each agent's start (disk, numbered) and goal (cross)."""
+    fig, ax = _map_figure(world)
+    draw_map(ax, world, corridors)
+    cmap = plt.get_cmap("tab20")
+    for i, (s, g) in enumerate(zip(starts, goals)):
+        colour = cmap(i % 20)
+        ax.plot([s[0], g[0]], [s[1], g[1]], color=colour, linewidth=0.5, alpha=0.35)
+        ax.add_patch(Circle((s[0], s[1]), radius, facecolor=colour, edgecolor="black", linewidth=0.5))
+        ax.plot(g[0], g[1], marker="x", color=colour, markersize=5, markeredgewidth=1.5)
+        if len(starts) <= 60:
+            ax.text(s[0], s[1], str(i), ha="center", va="center", fontsize=4.5)
+    return _save(fig, ax, title, out)
+
+
 def trajectory_figure(world: WorldMap, corridors: tuple[Corridor, ...], poses, radius: float, title: str,
                       out: Path, *, collided=None, arrived=None) -> Path:
     """Write a PNG of every robot's path (T, N, 3 poses) over the map, like the paper's trajectory figures: start
@@ -72,9 +81,7 @@ def trajectory_figure(world: WorldMap, corridors: tuple[Corridor, ...], poses, r
     import numpy as np
 
     poses = np.asarray(poses)
-    w, h = world.width, world.height
-    scale = 9.0 / max(w, h)
-    fig, ax = plt.subplots(figsize=(max(4.0, w * scale) + 1.5, max(4.0, h * scale) + 0.8), dpi=130)
+    fig, ax = _map_figure(world)
     draw_map(ax, world, corridors)
     cmap = plt.get_cmap("tab20")
     n = poses.shape[1]
@@ -86,10 +93,4 @@ def trajectory_figure(world: WorldMap, corridors: tuple[Corridor, ...], poses, r
         done = arrived is None or bool(arrived[i])
         ax.add_patch(Circle((poses[-1, i, 0], poses[-1, i, 1]), radius, facecolor=colour if done else "#bbbbbb",
                             edgecolor="red" if bad else "black", linewidth=1.2 if bad else 0.5))
-    ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, ax, title, out)

@@ -41,3 +41,33 @@ def test_scenario_check_and_bench_json(capsys):
                 "path_extract_s", "successor_lookup_s", "ara_s", "peak_rss_mb"):
         assert key in doc and doc[key] > 0
     assert doc["ara_matches_cost_to_go"] is True
+
+
+def test_run_inprocess_json_and_picture(tmp_path, capsys):
+    png = tmp_path / "paths.png"
+    assert main(["run", "env1", "--agents", "4", "--inprocess", "--json", "-o", str(png)]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("agents", "collided", "deadlocked", "success_rate", "path_length", "makespan"):
+        assert key in doc
+    assert doc["agents"] == 4 and doc["success_rate"] == 1.0 and doc["variant"] == "full"
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_run_without_inprocess_says_what_to_do(capsys):
+    assert main(["run", "env1", "--agents", "2"]) == 2
+    assert "--inprocess" in capsys.readouterr().err
+
+
+def test_table_rows_json(capsys):
+    assert main(["table", "--inprocess", "--rows", "env2:4:5", "--jobs", "1", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    doc = json.loads(out[-1])
+    assert [(r["env"], r["agents"], r["variant"]) for r in doc["rows"]] == [("env2", 5, "independent"),
+                                                                          ("env2", 5, "full")]
+    for row in doc["rows"]:
+        for key in ("env", "spacing", "agents", "variant", "collided", "deadlocked", "success_rate", "path_length"):
+            assert key in row
+    full = doc["rows"][1]
+    assert full["success_rate"] == 1.0 and full["collided"] == 0
+    assert any("ours / paper" in line for line in out)
+    assert main(["table", "--inprocess", "--rows", "env9:4:5"]) == 2
