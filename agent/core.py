@@ -68,7 +68,7 @@ class AgentConfig:
     parked_margin: float = 0.15  # clearance kept from robots parked at their goals (m)
     wait_factor: float = 0.5  # Case 3: a detour is taken when it costs at most this x the wait (see above)
     queue_radius: float = 2.0  # near a corridor entry, give way to robots closer to it (m)
-    wait_offset: float = 1.2  # waiting for a corridor: stand this far to the side of the path's stop point (m)
+    wait_offset: float = 1.2  # waiting inside the stop point: stand this far beside it instead (m)
     detour_distance: float = 0.8
     detour_time: float = 3.0
 
@@ -134,6 +134,7 @@ class AgentCore:
         self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
         self._retreat: np.ndarray | None = None  # making room at a corridor mouth for the robot ahead
         self._parked: dict[int, object] = {}  # robots at their goals near my path: static obstacles from now on
+        self._wait_index: int | None = None  # path sample where the robot started waiting for a corridor
         self.detours = 0
         self.yields = 0
 
@@ -337,6 +338,15 @@ class AgentCore:
             grew = True
         return grew
 
+    def _allowed(self, xy: np.ndarray) -> bool:
+        """False for a point inside a corridor the robot holds no lease of (a detour must not slip into one)."""
+        if self.client is None:
+            return True
+        for c in self.corridors:
+            if c.contains(float(xy[0]), float(xy[1])) and not self.client.holds(c.id):
+                return False
+        return True
+
     def _mouth_queue(self, pose: np.ndarray, nb: Neighbours, who: np.ndarray, stop_index: int | None
                      ) -> int | None:
         """One robot at a time near a corridor's mouth: within ``queue_radius`` of the next entry only the robot
@@ -344,7 +354,8 @@ class AgentCore:
         backing away from a robot ahead that they are in the way of). Robots coming out of the corridor are in
         the zone too, so the crowd waiting to go in leaves them a lane."""
         path = self.path
-        nxt = [cr for cr in self.client.crossings(path, self.path_id) if cr.entry_index >= self.progress]
+        nxt = [cr for cr in self.client.crossings(path, self.path_id) if cr.entry_index > self.progress
+               and not self._corridor_by_id[cr.corridor].contains(float(pose[0]), float(pose[1]))]
         if not nxt or not len(nb):
             return stop_index
         zone = self.cfg.queue_radius
@@ -369,7 +380,8 @@ class AgentCore:
             if np.any(close):
                 j = int(np.flatnonzero(close)[np.argmin(gap[close])])
                 away = pose[:2] - nb.p[j]
-                self._retreat = pose[:2] + 0.6 * away / max(float(np.hypot(*away)), 1e-9)
+                cand = pose[:2] + 0.6 * away / max(float(np.hypot(*away)), 1e-9)
+                self._retreat = cand if self._allowed(cand) else None
         return hold if stop_index is None else min(stop_index, hold)
 
     def _waiting_spot(self, stop_index: int) -> np.ndarray:
@@ -393,7 +405,16 @@ class AgentCore:
         never past the corridor stop point."""
         path = self.path
         if self.waiting and stop_index is not None:
-            return self._waiting_spot(stop_index)
+            # hold where the denial found the robot (some metres out), not at the mouth: waiting robots then
+            # spread along their approaches instead of crowding the lane the other direction comes out of;
+            # one already closer than the stop point goes to a spot beside it, clear of the entry
+            if self._wait_index is None:
+                self._wait_index = self.progress
+            if self._wait_index > stop_index:
+                return self._waiting_spot(stop_index)
+            stop_index = min(stop_index, self._wait_index)
+        else:
+            self._wait_index = None
         s_here = path.s[self.progress]
         last = int(np.searchsorted(path.s, s_here + self.cfg.control.lookahead, side="right") - 1)
         last = max(self.progress, min(last, path.x.size - 1))
@@ -449,7 +470,8 @@ class AgentCore:
         goal = pose[:2]
         for direction in options:
             cand = pose[:2] + cfg.detour_distance * direction
-            if self.clearance is None or float(self.clearance.lookup(cand[0], cand[1])) >= cfg.robot_radius + 0.1:
+            if self._allowed(cand) and (self.clearance is None or
+                                        float(self.clearance.lookup(cand[0], cand[1])) >= cfg.robot_radius + 0.1):
                 goal = cand
                 break
         self._detour = (goal, t + cfg.detour_time)

@@ -101,6 +101,7 @@ class CorridorClient:
         self.grants = 0
         self._seq = 0
         self._now = 0.0
+        self._xy = (float("nan"), float("nan"))
         self._crossings_for: tuple[int, list[Crossing]] | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -117,8 +118,8 @@ class CorridorClient:
         return self._crossings_for[1]
 
     def blocked(self) -> tuple[int, ...]:
-        """Corridors that are temporary obstacles now (sorted)."""
-        return tuple(sorted(self.blocked_until))
+        """Corridors that are temporary obstacles now (sorted); never the one the robot is inside."""
+        return tuple(sorted(c for c in self.blocked_until if not self.corridors[c].contains(*self._xy)))
 
     def holds(self, corridor: int) -> bool:
         """True while the robot holds a granted lease of the corridor (an extension may be pending)."""
@@ -131,6 +132,7 @@ class CorridorClient:
         """Advance the corridor logic by one tick (see the module docstring)."""
         p = self.params
         self._now = t
+        self._xy = xy
         out = ClientOutput()
         for rep in replies:
             self._on_reply(t, rep, out)
@@ -199,6 +201,12 @@ class CorridorClient:
             # on, one still outside gives it up at the lease's end; try again after a while
             self.denials += 1
             b.state, b.end, b.sent_at = "granted", b.granted_end, t
+        elif b.entered or self.corridors[rep.corridor].contains(*self._xy):
+            # already inside (its lease lapsed on the way): a robot in a corridor goes on through it
+            self.denials += 1
+            b.state, b.sent_at = "granted", t
+            b.entered = True
+            b.granted_end = b.granted_end if b.granted_end is not None else t
         elif rep.status in (DENIED, ERROR):
             # Case 3: the corridor is an obstacle until the holder's booking ends; replan around it
             self.denials += 1
