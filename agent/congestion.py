@@ -33,7 +33,7 @@ class CongestionParams:
     """Weights and the choices documented in the module docstring."""
 
     k_c: float = 1.0
-    k_g: float = 1.0
+    k_g: float = 2.0
     k_n: float = 1.0
     horizon: float = 5.0
     step: float = 0.25

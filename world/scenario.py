@@ -37,7 +37,7 @@ TOML layout. Only ``[map]`` and ``[agents]`` are required; every other key is op
     margin = 0.05             # clearance over robot.radius required along lattice edges, m (>= 0)
     reverse = false           # allow reverse primitives
     k_c = 1.0                 # congestion weights, >= 0
-    k_g = 1.0
+    k_g = 2.0
     k_n = 1.0
     replan_period = 0.5       # s
     variant = "full"          # "independent" | "bvc" | "congestion" | "full"
@@ -252,7 +252,7 @@ class PlannerSpec:
     margin: float = _spec(0.05, "number", "nonneg")
     reverse: bool = _spec(False, "bool")
     k_c: float = _spec(1.0, "number", "nonneg")
-    k_g: float = _spec(1.0, "number", "nonneg")
+    k_g: float = _spec(2.0, "number", "nonneg")
     k_n: float = _spec(1.0, "number", "nonneg")
     replan_period: float = _spec(0.5, "number", "positive")
     variant: str = _spec("full", "str", choices=VARIANTS)
