@@ -18,7 +18,6 @@ import json
 import os
 import shutil
 import tempfile
-import time
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -283,10 +282,3 @@ def _build_arrays(world: WorldMap, primitives: PrimitiveSet, robot_radius: float
         arrays[f"{tag}_prim"] = prim[order].astype(np.int16)
     return arrays, nx, ny
 
-
-def timed_build(world: WorldMap, primitives: PrimitiveSet, robot_radius: float, margin: float,
-                cache_root: Path) -> tuple[Lattice, float]:
-    """Build (or load) and return the lattice with the wall time it took; for benchmarks."""
-    t0 = time.perf_counter()
-    lat = build_lattice(world, primitives, robot_radius, margin, cache_root=cache_root)
-    return lat, time.perf_counter() - t0

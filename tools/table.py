@@ -39,8 +39,6 @@ PAPER_TABLE_I = (
     PaperRow("env2", 2.0, 40, 40, 40.16, 0, 0, 1.0, 46.57),
 )
 
-TABLE_VARIANTS = ("independent", "full")
-
 
 def table_rows(results: dict[tuple[str, float, int, str], dict]) -> list[dict]:
     """The JSON rows: one per (row of Table I, variant) with our metrics and the paper's figures beside them."""
