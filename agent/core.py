@@ -116,6 +116,7 @@ class AgentCore:
         self.corridors = corridors
         self._corridor_by_id = {c.id: c for c in corridors}
         self.clearance = clearance
+        self._clearance = self._clearance_fn()  # built once: the controller asks it every tick
         self.client = CorridorClient(agent.id, corridors, config.corridor) if config.variant == "full" else None
         self.neighbours: dict[int, Beacon] = {}
         self.base_field: CostToGo = self.planner.cost_to_go(self.goal, tolerance=config.goal_tolerance)
@@ -310,8 +311,7 @@ class AgentCore:
         target = self._resolve_deadlock(t, pose, cell, nb, who, stop_index, target)
         if self._retreat is not None:
             target = self._retreat
-        clearance = self._clearance_fn()
-        v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, clearance)
+        v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
         telemetry = {"path_id": self.path_id, "progress": self.progress, "neighbours": len(nb),
                      "waiting": self.waiting, "stop_index": stop_index, "target": (float(target[0]),
                                                                                      float(target[1]))}
@@ -434,7 +434,7 @@ class AgentCore:
         """Deadlock resolution (see ``AgentConfig.stuck_time``): yield and replan, or the right-hand detour."""
         cfg = self.cfg
         s_now = float(self.path.s[self.progress])
-        mark_t, mark_s = self._advance_mark
+        mark_s = self._advance_mark[1]
         holding = stop_index is not None and stop_index <= self.progress + 2
         if s_now > mark_s + cfg.stuck_progress or holding or self.waiting:
             self._advance_mark = (t, s_now)
