@@ -144,7 +144,7 @@ class Planner:
     def _masked_reverse(self, blocked: tuple) -> csr_matrix:
         lat = self.lattice
         mask = self.blocked_states(blocked)
-        rows = np.repeat(np.arange(lat.n_states, dtype=np.int64), np.diff(lat.rev_indptr))
+        rows = lat.reverse_rows
         keep = ~(mask[rows] | mask[lat.rev_indices])
         indptr = np.zeros(lat.n_states + 1, np.int64)
         np.cumsum(np.bincount(rows[keep], minlength=lat.n_states), out=indptr[1:])

@@ -16,8 +16,10 @@ clearance, its two ends, its length and width, and a polygon (the centreline buf
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+import shapely
 from scipy import ndimage
 from shapely.geometry import LineString, Point, Polygon
 
@@ -37,13 +39,16 @@ class Corridor:
     def ends(self) -> tuple[tuple[float, float], tuple[float, float]]:
         return self.centreline[0], self.centreline[-1]
 
-    @property
+    @cached_property
     def line(self) -> LineString:
         return LineString(self.centreline)
 
-    @property
+    @cached_property
     def polygon(self) -> Polygon:
-        return self.line.buffer(self.width / 2, cap_style="flat")
+        # built once per corridor (agents ask "am I inside?" every tick); prepared for fast point queries
+        poly = self.line.buffer(self.width / 2, cap_style="flat")
+        shapely.prepare(poly)
+        return poly
 
     @property
     def centre(self) -> tuple[float, float]:
