@@ -31,7 +31,7 @@ from agent.planner import CostToGo, Path, Planner
 from world.corridors import Corridor
 from world.errors import PlanningError
 from world.geometry import ClearanceGrid
-from world.messages import (ARRIVED, DRIVING, WAITING, Beacon, Command, ReservationReply, ReservationRequest,
+from world.messages import (ARRIVED, DRIVING, STOPPED, WAITING, Beacon, Command, ReservationReply, ReservationRequest,
                             RobotState)
 from world.scenario import AgentSpec, Scenario
 
@@ -130,6 +130,7 @@ class AgentCore:
         self.arrived = False
         self.waiting = False  # every route blocked: waiting clear of the entry for a corridor to free up
         self.last_costs: np.ndarray | None = None
+        self.last_cell: HalfPlanes | None = None  # the Buffered Voronoi Cell of the last tick (telemetry)
         self._advance_mark = (0.0, -1.0)  # (time, path arc length) when the robot last advanced
         self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
         self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
@@ -307,6 +308,7 @@ class AgentCore:
             cell = buffered_voronoi_cell(pose[:2], cfg.robot_radius, nb.p, nb.r, reach,
                                          self_id=self.id, neighbour_ids=who[:, 0].astype(np.int64))
 
+        self.last_cell = cell
         target = self._target(pose, cell, stop_index)
         target = self._resolve_deadlock(t, pose, cell, nb, who, stop_index, target)
         if self._retreat is not None:
@@ -317,11 +319,23 @@ class AgentCore:
                                                                                      float(target[1]))}
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
 
+    def remaining(self, x: float, y: float, theta: float) -> float:
+        """Cost-to-go (s) from a pose on the unblocked goal field: what a stall detector watches; -1 off the
+        lattice (no information)."""
+        if self.arrived:
+            return 0.0
+        try:
+            s = self.lattice.nearest_state(x, y, theta)
+        except PlanningError:
+            return -1.0
+        c = float(self.base_field.cost[s])
+        return c if math.isfinite(c) else 1e9
+
     def _plan_around_parked(self, pose: np.ndarray, nb: Neighbours, who: np.ndarray) -> bool:
         """Robots that have arrived never move again: once one stands near my remaining path, it becomes a
         static obstacle of my planner (a disk of both radii plus ``parked_margin``), so my path goes round it
         at a distance the cells allow instead of squeezing past. True when the set grew."""
-        parked = (who[:, 1] == ARRIVED) if len(nb) else np.zeros(0, bool)
+        parked = np.isin(who[:, 1], (ARRIVED, STOPPED)) if len(nb) else np.zeros(0, bool)
         grew = False
         path = self.path
         xs, ys = path.x[self.progress::4], path.y[self.progress::4]
@@ -448,7 +462,7 @@ class AgentCore:
             return target
         self._advance_mark = (t, s_now)
         gap = np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1]) - nb.r - cfg.robot_radius
-        yield_to = (gap < cfg.yield_gap) & ((who[:, 0] < self.id) | (who[:, 1] == ARRIVED))
+        yield_to = (gap < cfg.yield_gap) & ((who[:, 0] < self.id) | np.isin(who[:, 1], (ARRIVED, STOPPED)))
         if yield_to.any() and self._yield is None:
             d = gap[yield_to] + nb.r[yield_to] + cfg.robot_radius
             disks = tuple(Point(float(x), float(y)).buffer(float(max(0.05, min(r + cfg.robot_radius + 0.15,

@@ -30,6 +30,21 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", required=True, help="the run id (voronav run prints it; all processes share it)")
+    p.add_argument("--connect", required=True, metavar="ENDPOINT", help="the Zenoh router, e.g. tcp/10.0.0.5:7447")
+
+
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="a built-in name (env1, env2) or a path to a scenario .toml")
     p.add_argument("--agents", type=_positive_int, help="agent count (generator-based agents only)")
@@ -106,32 +121,167 @@ def _print_metrics(m: dict, title: str) -> None:
         print(f"  {k:<26}{'-' if v is None else v}")
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from tools.inprocess import run_inprocess
-    from tools.plots import trajectory_figure
-    from tools.progress import RunProgress
-    from world.corridors import detect_corridors
+def _channel_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("communication lag (override the scenario's channel model)")
+    for chan, what in (("beacon", "robot-to-robot state beacons"), ("resv", "reservation traffic")):
+        g.add_argument(f"--{chan}-delay", type=_nonneg_float, metavar="MS", help=f"delay of {what}, ms")
+        g.add_argument(f"--{chan}-jitter", type=_nonneg_float, metavar="MS", help=f"jitter of {what}, ms (uniform)")
+        g.add_argument(f"--{chan}-loss", type=_probability, metavar="P", help=f"loss probability of {what}")
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
+def _probability(text: str) -> float:
+    v = _nonneg_float(text)
+    if v > 1:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1], got {text}")
+    return v
+
+
+def _resolve_scenario(args: argparse.Namespace):
+    """The scenario named on the command line, with every override applied."""
+    from dataclasses import replace
+
     from world.scenario import load_scenario
 
-    if not args.inprocess:
-        raise VoronavError("the fleet runtime (one process per robot over Zenoh) is not built yet: "
-                           "run with --inprocess")
-    sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing, variant=args.variant,
-                       seed=args.seed)
-    with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
-        result = run_inprocess(sc, variant=args.variant, progress=bar.update)
-    m = result.metrics.to_dict()
-    m["variant"] = result.variant
-    if args.output:
-        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
-        png = trajectory_figure(sc.world, corridors, result.poses, sc.robot.radius,
-                                f"{sc.name} · {result.variant} · {len(sc.agents)} agents · SR "
-                                f"{result.metrics.success_rate:.2f}", Path(args.output),
-                                collided=result.final_collided, arrived=result.final_arrived)
+    sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing,
+                       variant=getattr(args, "variant", None), seed=getattr(args, "seed", None))
+    chan = sc.channel
+    for name, field_name in (("beacon", "beacons"), ("resv", "reservation")):
+        spec = getattr(chan, field_name)
+        changes = {}
+        for arg, key in (("delay", "delay_ms"), ("jitter", "jitter_ms"), ("loss", "loss")):
+            val = getattr(args, f"{name}_{arg}", None)
+            if val is not None:
+                changes[key] = val
+        if changes:
+            chan = replace(chan, **{field_name: replace(spec, **changes)})
+    return replace(sc, channel=chan) if chan is not sc.channel else sc
+
+
+def _install_stop() -> "threading.Event":
+    """An event set by SIGINT or SIGTERM (the process then ends its loop cleanly)."""
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _finish_run(sc, m: dict, mcap: Path | None, args: argparse.Namespace, how: str) -> int:
+    """Print the summary, write the trajectories PNG next to the MCAP, JSON on the last line."""
+    if mcap is not None and mcap.exists():
+        from tools.plots import run_figure
+
+        png = run_figure(mcap, mcap.with_suffix(".png"))
         m["png"] = str(png)
-    _print_metrics(m, f"{sc.name}: {len(sc.agents)} agents, variant {result.variant} (in-process)")
-    if args.output:
-        print(f"wrote {m['png']}")
+    _print_metrics(m, f"{sc.name}: {len(sc.agents)} agents, variant {m.get('variant')} ({how})")
+    for key in ("mcap", "png"):
+        if m.get(key):
+            print(f"wrote {m[key]}")
+    if args.json:
+        print(json.dumps(m))
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from tools.progress import RunProgress
+
+    sc = _resolve_scenario(args)
+    if args.inprocess:
+        from tools.inprocess import run_inprocess
+        from world.corridors import detect_corridors
+        from world.recording import RunRecorder
+
+        mcap = Path(args.output) if args.output else Path("runs") / f"{sc.name}-{len(sc.agents)}-inprocess.mcap"
+        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+        recorder = RunRecorder(mcap, sc, corridors, meta={"variant": sc.planner.variant, "runner": "inprocess",
+                                                          "mode": "lockstep", "stall_window": 30.0})
+        result = None
+        try:
+            with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
+                result = run_inprocess(sc, progress=bar.update, sink=recorder)
+        finally:
+            m = {} if result is None else {**result.metrics.to_dict(), "end_reason": result.end_reason}
+            m.update({"ok": result is not None, "variant": sc.planner.variant, "mcap": str(mcap)})
+            recorder.finish(m)
+        return _finish_run(sc, m, mcap, args, "in-process")
+
+    from tools.orchestrator import FleetOptions, run_fleet
+
+    opts = FleetOptions(mode=args.mode, mcap=Path(args.output) if args.output else None, connect=args.connect,
+                        run=args.run)
+    with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
+        fr = run_fleet(sc, opts, on_progress=lambda p: bar.update(p.t, p.arrived, p.collided))
+    m = dict(fr.summary)
+    m["live_after"] = fr.live_after
+    if fr.interrupted:
+        print(f"voronav: interrupted; partial recording in {m.get('mcap')}", file=sys.stderr)
+        return 130
+    if not m.get("ok"):
+        print(f"voronav: error: the run could not be made: {m.get('error', m.get('end_reason'))}",
+              file=sys.stderr)
+        return 3
+    return _finish_run(sc, m, Path(m["mcap"]), args, f"{len(sc.agents)} agent processes, {args.mode}")
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from world.process import WorldOptions, run_world
+    from world.scenario import scenario_from_dict
+
+    if args.resolved:
+        try:
+            data = json.loads(Path(args.resolved).read_text())
+        except (OSError, ValueError) as exc:
+            raise VoronavError(f"{args.resolved}: cannot read the resolved scenario: {exc}") from None
+        sc = scenario_from_dict(data, source=data.get("source", args.resolved))
+    elif args.scenario:
+        sc = _resolve_scenario(args)
+    else:
+        raise VoronavError("name a scenario (env1, env2 or a .toml) or pass --resolved FILE")
+    stop = _install_stop()
+    opts = WorldOptions(mode=args.mode, mcap=Path(args.mcap) if args.mcap else None,
+                        start_timeout=args.start_timeout, agent_timeout=args.agent_timeout)
+    summary = run_world(sc, args.run, args.connect, opts, stop=stop, log=lambda m: print(m, flush=True))
+    print(json.dumps(summary), flush=True)
+    return 0 if summary.get("ok") else 3
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agent.process import run_agent
+
+    stop = _install_stop()
+    return run_agent(args.id, args.run, args.connect, timeout=args.timeout, stop=stop,
+                     log=lambda m: print(m, flush=True))
+
+
+def cmd_reservation(args: argparse.Namespace) -> int:
+    from reservation.service import serve
+
+    stop = _install_stop()
+    return serve(args.run, args.connect, stop=stop, timeout=args.timeout, log=lambda m: print(m, flush=True))
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from tools.runfile import load_run, recompute_metrics
+
+    run = load_run(args.mcap)
+    m = recompute_metrics(run).to_dict()
+    m["variant"] = run.config.get("variant")
+    m["mcap"] = str(args.mcap)
+    sc = run.scenario
+    _print_metrics(m, f"{args.mcap}: {sc.name}, {len(sc.agents)} agents, variant {m['variant']} "
+                      f"(recomputed from the recording)")
     if args.json:
         print(json.dumps(m))
     return 0
@@ -167,18 +317,58 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.set_defaults(func=cmd_scenario_check)
 
-    p = sub.add_parser("run", help="run a scenario and print the paper-style metrics")
+    p = sub.add_parser("run", help="run a scenario as a fleet of processes (default: the env1 demo)")
     p.add_argument("scenario", nargs="?", default="env1", help="built-in name or TOML path (default env1)")
     p.add_argument("--agents", type=_positive_int, help="agent count (generator-based agents only)")
     p.add_argument("--spacing", type=_positive_float, help="vertical spacing of the rows, m (generator only)")
     p.add_argument("--variant", choices=("independent", "bvc", "congestion", "full"),
                    help="method or ablation (default: the scenario's, normally full)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
-    p.add_argument("--inprocess", action="store_true", help="step every core in this process (lockstep)")
-    p.add_argument("-o", "--output", help="write a PNG of the robots' paths")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (default, deterministic) or paced by the wall clock")
+    p.add_argument("--inprocess", action="store_true", help="step every core in this process instead")
+    p.add_argument("--connect", metavar="ENDPOINT", help="use this Zenoh router (tcp/HOST:PORT) instead of an "
+                   "embedded one")
+    p.add_argument("--run", help="run id (default: scenario-agents-time-random)")
+    p.add_argument("-o", "--output", metavar="RUN.mcap", help="MCAP file (default runs/<run>.mcap); the "
+                   "trajectories PNG goes next to it")
     p.add_argument("--json", action="store_true", help="also print the metrics as one JSON object on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress bar (it goes to stderr)")
+    _channel_args(p)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("world", help="the world process (physics, radio, recording) of one run")
+    p.add_argument("scenario", nargs="?", help="built-in name or TOML path (or --resolved)")
+    p.add_argument("--agents", type=_positive_int)
+    p.add_argument("--spacing", type=_positive_float)
+    p.add_argument("--variant", choices=("independent", "bvc", "congestion", "full"))
+    p.add_argument("--seed", type=int)
+    p.add_argument("--resolved", metavar="FILE", help="a resolved scenario as JSON (what voronav run writes)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--mcap", help="record the run to this MCAP file")
+    p.add_argument("--start-timeout", type=_positive_float, default=180.0,
+                   help="s to wait for every agent and the reservation service (default 180)")
+    p.add_argument("--agent-timeout", type=_positive_float, default=30.0,
+                   help="lockstep: s to wait for a robot's answer before it counts as dead (default 30)")
+    _bus_args(p)
+    _channel_args(p)
+    p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser("agent", help="one robot's process")
+    p.add_argument("--id", type=_nonneg_int, required=True, help="the robot's id in the scenario")
+    p.add_argument("--timeout", type=_positive_float, default=120.0, help="s to wait for the world (default 120)")
+    _bus_args(p)
+    p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser("reservation", help="the corridor reservation service of one run")
+    p.add_argument("--timeout", type=_positive_float, default=120.0, help="s to wait for the world (default 120)")
+    _bus_args(p)
+    p.set_defaults(func=cmd_reservation)
+
+    p = sub.add_parser("report", help="recompute a run's metrics from its MCAP file")
+    p.add_argument("mcap", help="the run's .mcap file")
+    p.add_argument("--json", action="store_true", help="also print the metrics as one JSON object on the last line")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("table", help="the paper's Table I: every row for independent and full")
     p.add_argument("--inprocess", action="store_true", help="run every row in-process")

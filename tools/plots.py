@@ -94,3 +94,19 @@ def trajectory_figure(world: WorldMap, corridors: tuple[Corridor, ...], poses, r
         ax.add_patch(Circle((poses[-1, i, 0], poses[-1, i, 1]), radius, facecolor=colour if done else "#bbbbbb",
                             edgecolor="red" if bad else "black", linewidth=1.2 if bad else 0.5))
     return _save(fig, ax, title, out)
+
+
+def run_figure(mcap: Path | str, out: Path | str) -> Path:
+    """The trajectories PNG of a recorded run (its MCAP file alone)."""
+    from tools.runfile import load_run
+    from world.corridors import detect_corridors
+
+    run = load_run(mcap)
+    sc = run.scenario
+    corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    arrived, collided = run.states["arrived"][-1], run.states["collided"][-1]
+    n = len(run.ids)
+    title = (f"{sc.name} · {run.config.get('variant', '?')} · {n} agents · arrived {int(arrived.sum())}/{n}, "
+             f"collided {int(collided.sum())}")
+    return trajectory_figure(sc.world, corridors, run.poses, sc.robot.radius, title, Path(out),
+                             collided=collided, arrived=arrived)

@@ -43,19 +43,36 @@ def test_scenario_check_and_bench_json(capsys):
     assert doc["ara_matches_cost_to_go"] is True
 
 
-def test_run_inprocess_json_and_picture(tmp_path, capsys):
-    png = tmp_path / "paths.png"
-    assert main(["run", "env1", "--agents", "4", "--inprocess", "--json", "-o", str(png)]) == 0
+def test_run_inprocess_json_mcap_and_picture(tmp_path, capsys):
+    mcap = tmp_path / "run.mcap"
+    assert main(["run", "env1", "--agents", "4", "--inprocess", "--json", "--quiet", "-o", str(mcap)]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for key in ("agents", "collided", "deadlocked", "success_rate", "path_length", "makespan"):
+    for key in ("agents", "collided", "deadlocked", "success_rate", "path_length", "makespan", "mcap"):
         assert key in doc
     assert doc["agents"] == 4 and doc["success_rate"] == 1.0 and doc["variant"] == "full"
-    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert doc["mcap"] == str(mcap) and mcap.stat().st_size > 0
+    assert mcap.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["report", str(mcap), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("agents", "arrived", "collided", "deadlocked", "success_rate", "path_length", "makespan",
+                "min_separation", "replans", "bookings_granted", "tick_p50_ms"):
+        assert rep[key] == doc[key], key
 
 
-def test_run_without_inprocess_says_what_to_do(capsys):
-    assert main(["run", "env1", "--agents", "2"]) == 2
-    assert "--inprocess" in capsys.readouterr().err
+def test_run_rejects_bad_channel_arguments(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "env1", "--beacon-loss", "1.5"])
+    assert "probability" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "env1", "--beacon-delay", "-3"])
+
+
+def test_report_of_a_file_that_is_not_a_run(tmp_path, capsys):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    assert main(["report", str(bad)]) == 2
+    assert "x.mcap" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "missing.mcap")]) == 2
 
 
 def test_table_rows_json(capsys):

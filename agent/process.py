@@ -1,0 +1,196 @@
+"""One robot as an OS process (``voronav agent --id I --run R --connect tcp/HOST:PORT``).
+
+It fetches the resolved scenario from the world, builds its lattice planner and core, subscribes to its tick
+key and to the spatial cells its sensing disk overlaps (plus a margin for the channel's delay; re-subscribed as
+it moves), declares its liveliness token, then answers every tick with a StepReply.
+
+A tick names the cells that hold this robot's beacons for that tick; in lockstep the agent waits (bounded) until
+those batches are in, because callbacks of different subscribers are not ordered. In real-time mode it does not
+wait: it answers the newest tick at once with what has arrived. Nothing inside the tick blocks on the network:
+reservation requests go out with the reply and their answers come with later ticks.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import queue
+import threading
+import time
+
+import zenoh
+
+from agent.core import AgentConfig, AgentCore
+from agent.navigation import scenario_lattice
+from agent.stepper import AgentStepper, beacons_for
+from world.bus import BusError, Inbox, get_json, open_session
+from world.corridors import detect_corridors
+from world.keys import Keys, cells_in_disk
+from world.messages import CellBatch, Tick, encode
+from world.scenario import scenario_from_dict
+
+BATCH_WAIT = 10.0  # lockstep: longest wait for a tick's cell batches before answering without them (s)
+
+
+def _trim_heap() -> None:
+    """Give the planner's start-up temporaries back to the OS (glibc keeps freed arenas otherwise)."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to do
+        pass
+
+
+class AgentShell:
+    """The agent's Zenoh side around an AgentStepper (see the module docstring)."""
+
+    def __init__(self, session, keys: Keys, robot: int, info: dict, *, log=print) -> None:
+        self.session = session
+        self.keys = keys
+        self.robot = int(robot)
+        self.log = log
+        sc = scenario_from_dict(info["scenario"], source=info["scenario"].get("source", "bus"))
+        spec = {a.id: a for a in sc.agents}.get(self.robot)
+        if spec is None:
+            ids = sorted(a.id for a in sc.agents)
+            raise BusError(f"robot {robot} is not in the run's scenario (ids {ids[0]}..{ids[-1]})")
+        self.realtime = info.get("mode") == "realtime"
+        self.cell_size = float(info["cell_size"])
+        self.subscribe_radius = float(info["subscribe_radius"])
+        lattice = scenario_lattice(sc)
+        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+        clearance = sc.world.rasterize(0.05)
+        core = AgentCore(spec, AgentConfig.from_scenario(sc), lattice, corridors, clearance)
+        self.stepper = AgentStepper(core, telemetry=bool(info.get("telemetry", True)))
+        _trim_heap()
+        self.inbox = Inbox()
+        self.ticks: queue.Queue[Tick] = queue.Queue()
+        self.batches: dict[int, dict[tuple[int, int], CellBatch]] = {}
+        self.cond = threading.Condition()
+        self.cell_subs: dict[tuple[int, int], object] = {}
+        self.missed_cells = 0
+        self.stop = threading.Event()
+        self.pub = session.declare_publisher(keys.step(self.robot), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.tick_sub = session.declare_subscriber(keys.tick(self.robot), self._on_tick)
+        self.end_sub = session.declare_subscriber(keys.result, lambda _s: self._finish())
+        self.world_sub = session.liveliness().declare_subscriber(keys.alive_world, self._on_world)
+        self._resubscribe(spec.start[0], spec.start[1])
+        self.token = session.liveliness().declare_token(keys.alive_agent(self.robot))
+
+    def _finish(self) -> None:
+        self.stop.set()
+        self.ticks.put(None)  # wake the loop
+
+    # ------------------------------------------------------------------ callbacks (Zenoh threads)
+    def _on_world(self, sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:  # the world is gone: so is the run
+            self._finish()
+
+    def _on_tick(self, sample) -> None:
+        tick = self.inbox.decode(sample, Tick, where="tick")
+        if tick is None:
+            return
+        if tick.robot != self.robot:
+            self.inbox.drop("tick for another robot")
+            return
+        self.ticks.put(tick)
+
+    def _on_cell(self, sample) -> None:
+        batch = self.inbox.decode(sample, CellBatch, where="cell")
+        if batch is None:
+            return
+        with self.cond:
+            self.batches.setdefault(batch.tick, {})[(batch.cx, batch.cy)] = batch
+            self.cond.notify_all()
+
+    # ------------------------------------------------------------------ subscriptions
+    def _resubscribe(self, x: float, y: float) -> None:
+        want = cells_in_disk(x, y, self.subscribe_radius, self.cell_size)
+        for c in sorted(set(self.cell_subs) - want):
+            self.cell_subs.pop(c).undeclare()
+        for c in sorted(want - set(self.cell_subs)):
+            self.cell_subs[c] = self.session.declare_subscriber(self.keys.cell(*c), self._on_cell)
+
+    # ------------------------------------------------------------------ the loop
+    def _next_tick(self) -> Tick | None:
+        while not self.stop.is_set():
+            try:
+                tick = self.ticks.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if tick is None:
+                return None
+            if self.realtime:  # answer the newest tick; older ones are stale
+                while True:
+                    try:
+                        newer = self.ticks.get_nowait()
+                    except queue.Empty:
+                        break
+                    if newer is None:
+                        return None
+                    tick = newer
+            return tick
+        return None
+
+    def _batches_for(self, tick: Tick) -> list[CellBatch]:
+        needed = [tuple(c) for c in tick.cells]
+        missing = [c for c in needed if c not in self.cell_subs]
+        if missing:  # beacons from cells outside my subscriptions: this tick's are gone, subscribe for later
+            self.missed_cells += len(missing)
+            needed = [c for c in needed if c in self.cell_subs]
+        deadline = time.monotonic() + (0.0 if self.realtime else BATCH_WAIT)
+        with self.cond:
+            while True:
+                have = self.batches.get(tick.tick, {})
+                if all(c in have for c in needed) or self.stop.is_set():
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.missed_cells += sum(1 for c in needed if c not in have)
+                    break
+                self.cond.wait(left)
+            got = [have[c] for c in needed if c in have]
+            for k in [k for k in self.batches if k <= tick.tick]:
+                del self.batches[k]
+        return got
+
+    def run(self) -> int:
+        """Answer ticks until the run ends; exit code 0."""
+        while True:
+            tick = self._next_tick()
+            if tick is None:
+                break
+            beacons = beacons_for(self.robot, self._batches_for(tick))
+            reply = self.stepper.step(tick, beacons)
+            # subscriptions first, then the reply on the same link: the router has the new cells before the
+            # world, answered, publishes the next tick's batches
+            self._resubscribe(tick.state.x, tick.state.y)
+            self.pub.put(encode(reply))
+        return 0
+
+    def close(self) -> None:
+        for entity in (self.token, self.tick_sub, self.end_sub, self.world_sub, self.pub, *self.cell_subs.values()):
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        if self.inbox.total or self.missed_cells:
+            self.log(f"voronav agent {self.robot}: dropped {dict(self.inbox.dropped)}, "
+                     f"missed cell batches {self.missed_cells}")
+
+
+def run_agent(robot: int, run: str, connect: str, *, timeout: float = 120.0, stop: threading.Event | None = None,
+              log=print) -> int:
+    """The agent process's main: exit code 0 at the run's end, 2 when it cannot join the run."""
+    keys = Keys(run)
+    with open_session(connect) as session:
+        try:
+            info = get_json(session, keys.scenario, timeout=2.0, retry_until=time.monotonic() + timeout)
+            shell = AgentShell(session, keys, robot, info, log=log)
+        except BusError as exc:
+            log(f"voronav agent {robot}: {exc}")
+            return 2
+        if stop is not None:
+            threading.Thread(target=lambda: (stop.wait(), shell._finish()), daemon=True).start()
+        try:
+            return shell.run()
+        finally:
+            shell.close()

@@ -1,0 +1,67 @@
+"""The agent's bus adapter: a Tick and the beacons delivered with it in, a StepReply out.
+
+Both the agent process and the in-process runner step their cores through this one function, so the process
+run and the in-process run make the same decisions. The telemetry (chosen path when it changes, the Buffered
+Voronoi Cell as a polygon, the congestion costs) is what the recording draws.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from agent.bvc import cell_polygon
+from agent.core import AgentCore, Observation
+from world.messages import ARRIVED, DRIVING, WAITING, Beacon, StepReply, Tick
+
+MAX_PATH_POINTS = 400  # a chosen path is sent decimated to at most this many points
+
+
+class AgentStepper:
+    """Steps one AgentCore from ticks; remembers which path it last reported."""
+
+    def __init__(self, core: AgentCore, *, telemetry: bool = True) -> None:
+        self.core = core
+        self.telemetry = telemetry
+        self._sent_path_id = -1
+
+    def step(self, tick: Tick, beacons: list[Beacon]) -> StepReply:
+        """One tick of the robot: the core's decision plus telemetry, as the message the world expects."""
+        core = self.core
+        st = tick.state
+        t0 = time.perf_counter()
+        action = core.step(Observation(tick.t, st, tuple(beacons), tuple(tick.replies)))
+        tick_ms = (time.perf_counter() - t0) * 1e3
+        remaining = core.remaining(st.x, st.y, st.theta)
+        status = ARRIVED if core.arrived else (WAITING if core.waiting else DRIVING)
+        path: list[list[float]] = []
+        bvc: list[list[float]] = []
+        costs: list[float] = []
+        if self.telemetry:
+            if core.path is not None and core.path_id != self._sent_path_id:
+                self._sent_path_id = core.path_id
+                step = max(1, int(np.ceil(len(core.path.x) / MAX_PATH_POINTS)))
+                xs, ys = core.path.x[::step], core.path.y[::step]
+                path = [[round(float(x), 3), round(float(y), 3)] for x, y in zip(xs, ys)]
+            cell = core.last_cell
+            if cell is not None and len(cell):
+                r = core.cfg.sensing_radius
+                box = (st.x - r, st.y - r, st.x + r, st.y + r)
+                poly = cell_polygon(cell, box)
+                if not poly.is_empty:
+                    bvc = [[round(float(x), 3), round(float(y), 3)] for x, y in poly.exterior.coords[:-1]]
+            if core.last_costs is not None:
+                costs = [round(float(c), 4) if np.isfinite(c) else 1e9 for c in np.asarray(core.last_costs)[:, 0]]
+        cmd = action.command
+        return StepReply(robot=core.id, tick=tick.tick, t=tick.t, v=float(cmd.v), omega=float(cmd.omega),
+                         beacon=action.beacon, requests=list(action.requests), remaining=float(remaining),
+                         tick_ms=float(tick_ms), replans=int(core.replans), status=int(status),
+                         path_id=int(core.path_id), path=path, bvc=bvc, costs=costs)
+
+
+def beacons_for(robot: int, batches) -> list[Beacon]:
+    """The beacons addressed to ``robot`` in a tick's cell batches, in the order the core expects them."""
+    out = [b for batch in batches for b, rec in zip(batch.beacons, batch.recipients) if robot in rec]
+    out.sort(key=lambda b: (b.robot, b.seq))
+    return out

@@ -1,0 +1,19 @@
+"""The reservation service's one operation on its table: answer a batch of requests at one sim time.
+
+The Zenoh service and the in-process runner both call :func:`handle_batch`, so both answer alike.
+"""
+
+from __future__ import annotations
+
+import json
+
+from reservation.table import ReservationTable
+from world.messages import ReplyBatch, RequestBatch
+
+
+def handle_batch(table: ReservationTable, batch: RequestBatch) -> ReplyBatch:
+    """Every request of ``batch`` handled in order at ``batch.t``; the replies, running totals and the state."""
+    replies = [table.handle(req, batch.t) for req in batch.requests]
+    stats = table.stats()
+    return ReplyBatch(t=batch.t, replies=replies, granted=stats.get("granted", 0), denied=stats.get("denied", 0),
+                      expired=stats.get("expired", 0), corridors=json.dumps(table.snapshot(batch.t)))

@@ -1,0 +1,140 @@
+"""The reservation service: a Zenoh queryable around the reservation table (``voronav reservation``).
+
+* ``get <root>/reservation/handle`` with a RequestBatch (what the world delivers after the channel model) or a
+  single ReservationRequest (any client) as payload: the ReplyBatch or ReservationReply, handled one query at a
+  time (a lock serializes bookings, so two robots can never both be granted opposite directions); a payload that
+  does not decode gets ``reply_err`` naming what is wrong, and changes nothing.
+* ``get <root>/reservation/corridor/<id>`` (or ``.../corridor/*``): each corridor's state as JSON, the paper's
+  record ``(status, direction, start, end)`` plus its holders.
+* A robot whose liveliness token disappears loses its bookings.
+
+Sim time comes from the requests: a batch carries the world's time; a lone request is handled at the latest
+time the service has seen.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import zenoh
+
+from reservation.batch import handle_batch
+from reservation.table import ReservationError, ReservationTable
+from world.bus import BusError, Inbox, get_json, open_session
+from world.corridors import detect_corridors
+from world.keys import Keys
+from world.messages import MessageError, ReservationRequest, RequestBatch, decode, encode
+from world.scenario import scenario_from_dict
+
+
+class ReservationService:
+    """The service's state: the table, the latest sim time, counters. Query handlers call into it."""
+
+    def __init__(self, corridor_ids: list[int], keys: Keys) -> None:
+        self.table = ReservationTable(corridor_ids)
+        self.keys = keys
+        self.now = 0.0
+        self.lock = threading.Lock()
+        self.inbox = Inbox()
+        self.released: list[tuple[int, list[int]]] = []
+
+    def on_query(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        try:
+            if "/reservation/corridor/" in key:
+                self._reply_state(query, key)
+            else:
+                self._reply_handle(query)
+        except Exception as exc:  # a handler must never take the service down
+            self.inbox.drop("handler")
+            query.reply_err(json.dumps({"error": f"{type(exc).__name__}: {exc}"}))
+
+    def _reply_handle(self, query: zenoh.Query) -> None:
+        payload = query.payload
+        if payload is None:
+            self.inbox.drop("empty")
+            query.reply_err(json.dumps({"error": "no payload: send a RequestBatch or a ReservationRequest"}))
+            return
+        try:
+            msg = decode(bytes(payload))
+        except MessageError as exc:
+            self.inbox.drop("malformed")
+            query.reply_err(json.dumps({"error": str(exc)}))
+            return
+        with self.lock:
+            if isinstance(msg, RequestBatch):
+                self.now = max(self.now, msg.t)
+                out = handle_batch(self.table, msg)
+            elif isinstance(msg, ReservationRequest):
+                out = self.table.handle(msg, self.now)
+            else:
+                self.inbox.drop("unexpected")
+                query.reply_err(json.dumps({"error": f"expected a resv_batch or resv_req, got {msg.TAG}"}))
+                return
+        query.reply(self.keys.reservation, encode(out))
+
+    def _reply_state(self, query: zenoh.Query, key: str) -> None:
+        last = key.rsplit("/", 1)[-1]
+        with self.lock:
+            if last in ("*", "**"):
+                wanted = list(self.table.corridor_ids)
+            else:
+                try:
+                    wanted = [int(last)]
+                except ValueError:
+                    query.reply_err(json.dumps({"error": f"no corridor {last!r}"}))
+                    return
+            try:
+                states = [self.table.status(c, self.now) for c in wanted]
+            except ReservationError as exc:
+                query.reply_err(json.dumps({"error": str(exc)}))
+                return
+        for st in states:
+            query.reply(self.keys.corridor(st["corridor"]), json.dumps({**st, "t": self.now}))
+
+    def on_liveliness(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        try:
+            robot = self.keys.robot_of(str(sample.key_expr))
+        except Exception:
+            self.inbox.drop("liveliness")
+            return
+        with self.lock:
+            freed = self.table.release_robot(robot, self.now)
+            self.released.append((robot, freed))
+
+
+def serve(run: str, connect: str, *, stop: threading.Event | None = None, timeout: float = 60.0,
+          log=print) -> int:
+    """Run the service for run ``run`` until ``stop`` is set or the run's result is published; exit code."""
+    keys = Keys(run)
+    stop = stop or threading.Event()
+    with open_session(connect) as session:
+        try:
+            info = get_json(session, keys.scenario, timeout=2.0, retry_until=time.monotonic() + timeout)
+        except BusError as exc:
+            log(f"voronav reservation: {exc}")
+            return 2
+        sc = scenario_from_dict(info["scenario"], source=info["scenario"].get("source", "bus"))
+        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+        service = ReservationService([c.id for c in corridors], keys)
+        handle = session.declare_queryable(keys.reservation, service.on_query)
+        state = session.declare_queryable(keys.all_corridors, service.on_query)
+        alive = session.liveliness().declare_subscriber(keys.alive_agents, service.on_liveliness)
+        done = session.declare_subscriber(keys.result, lambda _s: stop.set())
+        world = session.liveliness().declare_subscriber(
+            keys.alive_world, lambda s: stop.set() if s.kind == zenoh.SampleKind.DELETE else None)
+        token = session.liveliness().declare_token(keys.alive_service)
+        log(f"voronav reservation: serving {len(corridors)} corridors for run {run}")
+        try:
+            while not stop.wait(0.2):
+                pass
+        finally:
+            for entity in (token, world, done, alive, state, handle):
+                entity.undeclare()
+        if service.inbox.total:
+            log(f"voronav reservation: dropped {dict(service.inbox.dropped)}")
+    return 0

@@ -1,0 +1,247 @@
+"""``voronav run``: a whole fleet as OS processes on one Zenoh router.
+
+It resolves and checks the scenario, warms the lattice cache (so N agents do not all build it at once), opens an
+embedded router on a free loopback port (or uses ``--connect``), spawns the reservation service, the world and
+one agent process per robot (``subprocess``: never a fork after a Zenoh session exists), shows the world's
+progress, and waits for the world's result. Ctrl-C or SIGTERM stops the world first (it finishes the MCAP
+file), then every other child; children still running after a grace period are killed, by pid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import zenoh
+
+from world.bus import BusError, zenoh_config
+from world.keys import Keys, check_run_id
+from world.messages import Progress, decode
+from world.scenario import Scenario, scenario_to_dict
+
+GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def open_router(attempts: int = 5) -> tuple[zenoh.Session, str]:
+    """An embedded Zenoh router listening on a free loopback port, and its endpoint."""
+    last: Exception | None = None
+    for _ in range(attempts):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        try:
+            return zenoh.open(zenoh_config(mode="router", listen=endpoint)), endpoint
+        except Exception as exc:  # the port was taken in between: try another
+            last = exc
+    raise BusError(f"cannot open an embedded Zenoh router on 127.0.0.1: {last}")
+
+
+def default_run_id(sc: Scenario) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return check_run_id(f"{sc.name}-{len(sc.agents)}-{stamp}-{secrets.token_hex(2)}"[:64])
+
+
+def child_env() -> dict[str, str]:
+    """The children's environment: one BLAS thread each (N processes on few cores; also less memory)."""
+    env = dict(os.environ)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
+    return env
+
+
+@dataclass
+class FleetOptions:
+    mode: str = "lockstep"
+    mcap: Path | None = None
+    connect: str | None = None
+    run: str | None = None
+    start_timeout: float = 300.0
+    agent_timeout: float = 30.0
+    logs: Path | None = None  # folder for the children's output (default: next to the MCAP)
+    extra_world_args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class FleetRun:
+    """The outcome of :func:`run_fleet`."""
+
+    summary: dict
+    run: str
+    endpoint: str
+    exit_codes: dict[str, int | None]
+    pids: dict[str, int]
+    live_after: float | None  # wall s from the first spawn until every agent was live
+    interrupted: bool = False
+
+
+class Children:
+    """The spawned processes, by name; ended by pid."""
+
+    def __init__(self, logs: Path) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs = logs
+        self._files = []
+
+    def spawn(self, name: str, args: list[str]) -> subprocess.Popen:
+        out = open(self.logs / f"{name}.log", "wb")
+        self._files.append(out)
+        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env=child_env(), start_new_session=True,
+                                cwd=str(Path(__file__).resolve().parent.parent))
+        self.procs[name] = proc
+        return proc
+
+    def terminate(self, names: list[str], grace: float = GRACE) -> None:
+        """SIGTERM to these children, wait up to ``grace``, then SIGKILL whoever is left."""
+        procs = [self.procs[n] for n in names if n in self.procs and self.procs[n].poll() is None]
+        for p in procs:
+            try:
+                p.send_signal(signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+
+    def wait_all(self, timeout: float) -> None:
+        """Let the children exit by themselves (they do when the result is published); then end stragglers."""
+        deadline = time.monotonic() + timeout
+        for name, p in self.procs.items():
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        self.terminate(list(self.procs))
+
+    def close(self) -> None:
+        for f in self._files:
+            f.close()
+
+
+def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progress], None] | None = None,
+              log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> FleetRun:
+    """Run ``sc`` as processes (see the module docstring)."""
+    from agent.navigation import check_reachable, scenario_lattice
+
+    check_reachable(sc, scenario_lattice(sc))  # also warms the lattice cache for the agents
+    run = check_run_id(opts.run) if opts.run else default_run_id(sc)
+    keys = Keys(run)
+    mcap = Path(opts.mcap) if opts.mcap else Path("runs") / f"{run}.mcap"
+    logs = Path(opts.logs) if opts.logs else mcap.with_suffix(".logs")
+    logs.mkdir(parents=True, exist_ok=True)
+    resolved = logs / "scenario.json"
+    resolved.write_text(json.dumps(scenario_to_dict(sc)))
+    router = None
+    if opts.connect:
+        endpoint = opts.connect
+        session = zenoh.open(zenoh_config(connect=endpoint))
+    else:
+        router, endpoint = open_router()
+        session = router
+    result: dict = {}
+    done = threading.Event()
+    live: set[int] = set()
+    live_at: list[float] = []
+    n = len(sc.agents)
+
+    def on_result(sample) -> None:
+        try:
+            result.update(json.loads(bytes(sample.payload)))
+        except ValueError:
+            return
+        done.set()
+
+    def on_prog(sample) -> None:
+        try:
+            p = decode(bytes(sample.payload), Progress)
+        except Exception:
+            return
+        if on_progress is not None:
+            on_progress(p)
+
+    def on_alive(sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            try:
+                live.add(keys.robot_of(str(sample.key_expr)))
+            except Exception:
+                return
+            if len(live) == n and not live_at:
+                live_at.append(time.monotonic())
+
+    subs = [session.declare_subscriber(keys.result, on_result),
+            session.declare_subscriber(keys.progress, on_prog),
+            session.liveliness().declare_subscriber(keys.alive_agents, on_alive)]
+    children = Children(logs)
+    interrupted = threading.Event()
+    previous = {}
+
+    def on_signal(signum, _frame) -> None:
+        interrupted.set()
+
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, on_signal)
+    t_spawn = time.monotonic()
+    try:
+        common = ["--run", run, "--connect", endpoint]
+        children.spawn("reservation", ["reservation", *common])
+        world_args = ["world", "--resolved", str(resolved), *common, "--mode", opts.mode, "--mcap", str(mcap),
+                      "--start-timeout", str(opts.start_timeout), "--agent-timeout", str(opts.agent_timeout),
+                      *opts.extra_world_args]
+        children.spawn("world", world_args)
+        for a in sc.agents:
+            if interrupted.is_set():
+                break
+            children.spawn(f"agent-{a.id}", ["agent", "--id", str(a.id), *common,
+                                             "--timeout", str(opts.start_timeout)])
+        world = children.procs["world"]
+        while not done.is_set():
+            if interrupted.is_set():
+                log("voronav: interrupted: stopping the world (it finishes the MCAP file), then every child")
+                children.terminate(["world"], grace=30.0)
+                break
+            if world.poll() is not None:
+                done.wait(2.0)  # its result may still be on the way
+                break
+            done.wait(0.2)
+        if interrupted.is_set() or not done.is_set():
+            children.terminate([name for name in children.procs if name != "world"])
+        else:
+            children.wait_all(GRACE)
+    finally:
+        children.terminate(list(children.procs))
+        children.close()
+        for s in subs:
+            s.undeclare()
+        session.close()
+        if in_main:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    codes = {name: p.returncode for name, p in children.procs.items()}
+    pids = {name: p.pid for name, p in children.procs.items()}
+    if not result:
+        result = {"ok": False, "error": f"the world ended without a result (exit code {codes.get('world')}); "
+                                        f"see {logs / 'world.log'}"}
+    result.setdefault("mcap", str(mcap))
+    return FleetRun(result, run, endpoint, codes, pids, (live_at[0] - t_spawn) if live_at else None,
+                    interrupted.is_set())

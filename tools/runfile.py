@@ -1,0 +1,186 @@
+"""Reading a run's MCAP file back: :func:`load_run` gives arrays and tables for notebooks, and
+:func:`recompute_metrics` derives the run's metrics from the file alone (what ``voronav report`` prints).
+
+>>> run = load_run("runs/env1-20.mcap")
+>>> run.poses.shape          # (ticks + 1, robots, 3): x, y, theta at run.times
+>>> run.path_lengths()       # metres driven per robot
+>>> recompute_metrics(run).success_rate
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+from mcap.reader import make_reader
+
+from world.errors import VoronavError
+from world.metrics import MetricsRecorder, RunMetrics
+from world.recording import BEACONS, EVENTS, PATH, REPLIES, REQUESTS, STATE, STEP, SUMMARY
+from world.scenario import Scenario, scenario_from_dict
+from world.sim import Event, StallDetector, WorldState
+
+_STATE_ARRAYS = ("x", "y", "theta", "v", "omega", "radius", "arrived", "collided", "alive", "odometer",
+                 "arrival_time", "touching_obstacle")
+
+
+class RunFileError(VoronavError):
+    """A file that is not a readable voronav run recording."""
+
+
+@dataclass
+class RunData:
+    """Everything a run's MCAP holds, as arrays (one row per recorded tick) and lists of dicts."""
+
+    path: Path
+    config: dict[str, str]
+    ids: np.ndarray  # (N,)
+    times: np.ndarray  # (T,)
+    ticks: np.ndarray  # (T,), -1 for the initial state
+    states: dict[str, np.ndarray]  # name -> (T, N) array, names as in world.sim.WorldState
+    touching: list[list[list[int]]]
+    events: list[dict]
+    steps: list[dict]
+    paths: list[dict]
+    beacons: list[dict]
+    requests: list[dict]
+    replies: list[dict]
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(T, N, 3): x, y, theta of every robot at every recorded time."""
+        return np.stack([self.states["x"], self.states["y"], self.states["theta"]], axis=2)
+
+    @property
+    def scenario(self) -> Scenario:
+        """The resolved scenario the run used (from the file's metadata)."""
+        data = json.loads(self.config["scenario"])
+        return scenario_from_dict(data, source=data.get("source", str(self.path)))
+
+    def path_lengths(self) -> dict[int, float]:
+        """Metres driven by each robot over the run (its final odometer)."""
+        odo = self.states["odometer"][-1]
+        return {int(r): float(d) for r, d in zip(self.ids, odo)}
+
+    def world_state(self, row: int) -> WorldState:
+        """The recorded ground truth at row ``row`` as a WorldState."""
+        arrays = {k: np.array(self.states[k][row]) for k in _STATE_ARRAYS}
+        return WorldState(ids=self.ids.copy(), t=float(self.times[row]),
+                          touching=frozenset((int(a), int(b)) for a, b in self.touching[row]), **arrays)
+
+    def deliveries(self) -> list[dict]:
+        """One row per delivered beacon: sender, seq, sent at, delivered at, delay (s), receiver."""
+        out = []
+        for rec in self.beacons:
+            for sender, seq, sent, _x, _y, receivers in rec["deliveries"]:
+                for r in receivers:
+                    out.append({"sender": sender, "seq": seq, "sent": sent, "delivered": rec["t"],
+                                "delay": rec["t"] - sent, "receiver": r})
+        return out
+
+
+def load_run(path: str | Path) -> RunData:
+    """A run's MCAP file as :class:`RunData`; RunFileError when it is not a voronav recording."""
+    path = Path(path)
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise RunFileError(f"{path}: cannot open: {exc.strerror or exc}") from None
+    config: dict[str, str] = {}
+    rows: list[dict] = []
+    lists: dict[str, list] = {EVENTS: [], STEP: [], PATH: [], BEACONS: [], REQUESTS: [], REPLIES: []}
+    summary: dict[str, Any] = {}
+    with f:
+        try:
+            reader = make_reader(f)
+            for meta in reader.iter_metadata():
+                if meta.name == "config":
+                    config = dict(meta.metadata)
+            f.seek(0)
+            reader = make_reader(f)
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                topic = channel.topic
+                if topic == STATE:
+                    rows.append(msgpack.unpackb(message.data, raw=False))
+                elif topic in lists:
+                    lists[topic].append(msgpack.unpackb(message.data, raw=False))
+                elif topic == SUMMARY:
+                    summary = msgpack.unpackb(message.data, raw=False)
+        except RunFileError:
+            raise
+        except Exception as exc:  # the mcap reader raises many types for a damaged file
+            if not rows:
+                raise RunFileError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+            # a file cut short (crash): keep what was read
+    if "scenario" not in config:
+        raise RunFileError(f"{path}: no voronav config metadata (is this a voronav run?)")
+    if not rows:
+        raise RunFileError(f"{path}: no {STATE} messages")
+    rows.sort(key=lambda r: r["tick"])
+    ids = np.asarray(rows[0]["ids"], dtype=np.int64)
+    states = {k: np.asarray([r[k] for r in rows]) for k in _STATE_ARRAYS}
+    for k in ("arrived", "collided", "alive", "touching_obstacle"):
+        states[k] = states[k].astype(bool)
+    return RunData(path, config, ids, np.asarray([r["t"] for r in rows], dtype=np.float64),
+                   np.asarray([r["tick"] for r in rows], dtype=np.int64), states,
+                   [r["touching"] for r in rows], lists[EVENTS], lists[STEP], lists[PATH], lists[BEACONS],
+                   lists[REQUESTS], lists[REPLIES], summary)
+
+
+def recompute_metrics(run: RunData, *, stall_window: float | None = None) -> RunMetrics:
+    """The run's metrics derived from the recording: ground truth replayed through the metrics recorder, the
+    stall detector replayed on the robots' reported cost-to-go, counters from the recorded traffic; the channel's
+    delivered/dropped counts and the wall time come from the summary record."""
+    sc = run.scenario
+    window = stall_window if stall_window is not None else float(run.config.get("stall_window", 30.0))
+    per_second = max(1, int(round(1.0 / sc.dt)))
+    rec = MetricsRecorder()
+    stall = StallDetector(window=window)
+    n = len(run.ids)
+    row_of = {int(r): i for i, r in enumerate(run.ids)}
+    events_by_tick: dict[int, list[Event]] = {}
+    for e in run.events:
+        events_by_tick.setdefault(int(e["tick"]), []).append(Event(e["t"], e["kind"], e["robot"], e["other"],
+                                                                   e["detail"]))
+    steps_by_tick: dict[int, list[dict]] = {}
+    for s in run.steps:
+        steps_by_tick.setdefault(int(s["tick"]), []).append(s)
+    remaining = np.full(n, np.nan)
+    replans: dict[int, int] = {}
+    tick_ms: list[float] = []
+    stalled = np.zeros(n, bool)
+    state = None
+    for row in range(len(run.times)):
+        state = run.world_state(row)
+        tick = int(run.ticks[row])
+        if tick < 0:
+            rec.observe(state)
+            continue
+        for s in steps_by_tick.get(tick, ()):
+            i = row_of[int(s["robot"])]
+            remaining[i] = s["remaining"] if s["remaining"] >= 0 else np.nan
+            replans[int(s["robot"])] = int(s["replans"])
+            tick_ms.append(float(s["tick_ms"]))
+        evs = [e for e in events_by_tick.get(tick, []) if e.kind not in ("stall", "died")]
+        rec.observe(state, evs)
+        if (tick + 1) % per_second == 0 or state.arrived.all():
+            stalled = stall.update(state.t, np.where(state.arrived, 0.0, remaining), state.arrived)
+    last = run.replies[-1] if run.replies else {}
+    summary = run.summary or {}
+    counters = {
+        "replans": sum(replans.values()),
+        "bookings_granted": int(last.get("granted", 0)),
+        "bookings_denied": int(last.get("denied", 0)),
+        "bookings_expired": int(last.get("expired", 0)),
+        "messages_delivered": int(summary.get("messages_delivered") or 0),
+        "messages_dropped": int(summary.get("messages_dropped") or 0),
+        "tick_ms": tick_ms,
+    }
+    wall = summary.get("wall_time")
+    return rec.finish(state, stalled, counters, float(wall) if wall is not None else math.nan)

@@ -1,0 +1,309 @@
+"""The world as an OS process (``voronav world``): the simulator of physics and radio around FleetSim.
+
+It serves the resolved scenario (so processes on other machines need only the run id and the router), waits
+until every agent and the reservation service are live (liveliness tokens, bounded), then ticks:
+
+* **lockstep** (default): publish the tick's cell batches and every live robot's Tick, wait for every live
+  robot's StepReply, step. Same seed, same trajectories, however loaded the machine.
+* **realtime**: paced by the wall clock (one tick per ``dt``); a robot whose reply is late keeps its last
+  command, and its late reply is used at the next tick (that measures compute lag too).
+
+Reservation requests the channel delivers go to the service as one query per tick; its replies go back through
+the channel. A robot whose liveliness token vanishes stops where it is and stays as an obstacle (the world
+broadcasts it). The run ends on all arrived, the time limit, everyone left stalled, or a stop request; the
+world then writes the MCAP summary and publishes the result (which ends the other processes).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import zenoh
+
+from world.bus import BusError, Inbox, open_session
+from world.corridors import detect_corridors
+from world.fleet import Deliveries, FleetSim
+from world.keys import Keys
+from world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, Tick, decode,
+                            encode)
+from world.scenario import Scenario, scenario_to_dict
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass
+class WorldOptions:
+    """How the world runs a scenario (see the module docstring)."""
+
+    mode: str = "lockstep"
+    mcap: Path | None = None
+    start_timeout: float = 180.0  # s for every agent and the service to become live
+    agent_timeout: float = 30.0  # lockstep: s to wait for a tick's replies before declaring a robot dead
+    service_timeout: float = 5.0  # s to wait for the reservation service's answer
+    stall_window: float = 30.0
+    telemetry: bool = True
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; known: {', '.join(MODES)}")
+
+
+def subscribe_radius(sc: Scenario) -> float:
+    """How far around itself a robot subscribes to cells: its sensing radius plus how far it can drive while a
+    beacon is on its way (the channel's delay and jitter, the structural tick) plus half a metre."""
+    spec = sc.channel.beacons
+    lag = (spec.delay_ms + spec.jitter_ms) / 1000.0 + 2 * sc.dt
+    return sc.robot.sensing_radius + sc.robot.v_max * lag + 0.5
+
+
+class WorldShell:
+    """The world's Zenoh side (see the module docstring)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, scenario: Scenario, opts: WorldOptions, *,
+                 log: Callable[[str], None] = print,
+                 on_progress: Callable[[Progress], None] | None = None) -> None:
+        self.session = session
+        self.keys = keys
+        self.sc = scenario
+        self.opts = opts
+        self.log = log
+        self.on_progress = on_progress
+        self.ids = [int(a.id) for a in scenario.agents]
+        self.inbox = Inbox()
+        self.cond = threading.Condition()
+        self.steps: dict[int, dict[int, StepReply]] = {}
+        self.latest: dict[int, StepReply] = {}  # realtime: newest unused reply per robot
+        self.live: set[int] = set()
+        self.gone: set[int] = set()
+        self.service_live = False
+        self.service_failures = 0
+        self.stop = threading.Event()
+        self.info = {"scenario": scenario_to_dict(scenario), "mode": opts.mode,
+                     "cell_size": scenario.robot.sensing_radius, "subscribe_radius": subscribe_radius(scenario),
+                     "telemetry": opts.telemetry, "run": keys.run}
+        self._info_bytes = json.dumps(self.info)
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._entities = [
+            session.declare_queryable(keys.scenario, self._on_scenario_query),
+            session.declare_subscriber(keys.all_steps, self._on_step),
+            session.liveliness().declare_subscriber(keys.alive_agents, self._on_agent_alive, history=True),
+            session.liveliness().declare_subscriber(keys.alive_service, self._on_service_alive, history=True),
+        ]
+        self._entities.append(session.liveliness().declare_token(keys.alive_world))
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_scenario_query(self, query: zenoh.Query) -> None:
+        query.reply(self.keys.scenario, self._info_bytes)
+
+    def _on_step(self, sample: zenoh.Sample) -> None:
+        step = self.inbox.decode(sample, StepReply, where="step")
+        if step is None:
+            return
+        try:
+            robot = self.keys.robot_of(str(sample.key_expr))
+        except Exception:
+            robot = -1
+        if robot != step.robot or robot not in self.ids:
+            self.inbox.drop("step from the wrong key")
+            return
+        with self.cond:
+            self.steps.setdefault(step.tick, {})[robot] = step
+            self.latest[robot] = step
+            self.cond.notify_all()
+
+    def _on_agent_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            robot = self.keys.robot_of(str(sample.key_expr))
+        except Exception:
+            self.inbox.drop("liveliness")
+            return
+        with self.cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.live.add(robot)
+            else:
+                self.live.discard(robot)
+                self.gone.add(robot)
+            self.cond.notify_all()
+
+    def _on_service_alive(self, sample: zenoh.Sample) -> None:
+        with self.cond:
+            self.service_live = sample.kind == zenoh.SampleKind.PUT
+            self.cond.notify_all()
+
+    # ------------------------------------------------------------------ helpers
+    def _put(self, key: str, data: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+        pub.put(data)
+
+    def wait_ready(self) -> list[int]:
+        """Wait (bounded) until every agent and the service are live; the robots still missing."""
+        deadline = time.monotonic() + self.opts.start_timeout
+        want = set(self.ids)
+        with self.cond:
+            while not self.stop.is_set():
+                if want <= self.live and self.service_live:
+                    return []
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.cond.wait(min(left, 0.5))
+            return sorted(want - self.live)
+
+    def _service(self, d: Deliveries) -> ReplyBatch:
+        batch = RequestBatch(d.t, d.requests)
+        try:
+            for reply in self.session.get(self.keys.reservation, payload=encode(batch),
+                                          timeout=self.opts.service_timeout):
+                if reply.ok is None:
+                    continue
+                try:
+                    out = decode(bytes(reply.ok.payload), ReplyBatch)
+                except Exception:
+                    self.inbox.drop("service reply")
+                    continue
+                if len(out.replies) == len(d.requests):
+                    return out
+        except Exception as exc:  # the session is closing
+            self.log(f"voronav world: reservation query failed: {exc}")
+        self.service_failures += 1
+        errors = [ReservationReply(r.robot, d.t, r.request_id, ERROR, r.corridor, r.direction, r.start, r.end,
+                                   reason="reservation service unavailable") for r in d.requests]
+        return ReplyBatch(d.t, errors, 0, 0, 0, "[]")
+
+    def _collect(self, fleet: FleetSim, tick: int, deadline_wall: float | None) -> dict[int, StepReply]:
+        with self.cond:
+            if deadline_wall is None:  # lockstep: every live robot's reply to this tick
+                limit = time.monotonic() + self.opts.agent_timeout
+                while not self.stop.is_set():
+                    for rid in sorted(self.gone):
+                        fleet.kill(rid, "liveliness lost")
+                    need = [r for r in fleet.live_robots() if r not in self.steps.get(tick, {})]
+                    if not need:
+                        break
+                    left = limit - time.monotonic()
+                    if left <= 0:
+                        for rid in need:
+                            self.log(f"voronav world: robot {rid} did not answer tick {tick} within "
+                                     f"{self.opts.agent_timeout:g} s; it counts as dead")
+                            fleet.kill(rid, f"no answer within {self.opts.agent_timeout:g} s")
+                        break
+                    self.cond.wait(min(left, 0.5))
+                got = self.steps.pop(tick, {})
+                for r in got:
+                    self.latest.pop(r, None)
+            else:  # real time: whatever has come in by the deadline
+                while not self.stop.is_set():
+                    left = deadline_wall - time.monotonic()
+                    if left <= 0:
+                        break
+                    self.cond.wait(left)
+                for rid in sorted(self.gone):
+                    fleet.kill(rid, "liveliness lost")
+                got = {r: s for r, s in self.latest.items() if s.tick <= tick}
+                for r in got:
+                    self.latest.pop(r, None)
+            for k in [k for k in self.steps if k <= tick]:
+                del self.steps[k]
+            live = set(fleet.live_robots())
+            return {r: s for r, s in got.items() if r in live}
+
+    # ------------------------------------------------------------------ the run
+    def run(self, fleet: FleetSim) -> None:
+        """Tick until the run ends or :attr:`stop` is set."""
+        start = time.monotonic()
+        realtime = self.opts.mode == "realtime"
+        while not fleet.done and not self.stop.is_set():
+            d = fleet.begin_tick()
+            if d.requests:
+                fleet.service_replies(d.requests, self._service(d))
+            for (cx, cy), batch in d.batches.items():
+                self._put(self.keys.cell(cx, cy), encode(batch))
+            for rid in fleet.live_robots():
+                tick = Tick(rid, d.tick, d.t, fleet.robot_state(rid), d.cells.get(rid, []),
+                            len(d.beacons.get(rid, ())), d.replies.get(rid, []))
+                self._put(self.keys.tick(rid), encode(tick))
+            deadline = start + (d.tick + 1) * fleet.dt if realtime else None
+            steps = self._collect(fleet, d.tick, deadline)
+            fleet.end_tick(steps)
+            if fleet.k % fleet.per_second == 0 or fleet.done:
+                self._progress(fleet)
+        if self.stop.is_set() and not fleet.done:
+            fleet.end_reason = "interrupted"
+        self._progress(fleet)
+
+    def _progress(self, fleet: FleetSim) -> None:
+        s = fleet.state
+        p = Progress(fleet.k, float(s.t), fleet.state.n, int(s.arrived.sum()), int(s.collided.sum()),
+                     int(s.alive.sum()), int(fleet.done))
+        self._put(self.keys.progress, encode(p))
+        if self.on_progress is not None:
+            self.on_progress(p)
+
+    def publish_result(self, summary: dict) -> None:
+        self._put(self.keys.result, json.dumps(summary).encode())
+
+    def close(self) -> None:
+        for entity in [*self._pubs.values(), *self._entities]:
+            try:
+                entity.undeclare()
+            except Exception:  # gone with the session
+                pass
+
+
+def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
+              stop: threading.Event | None = None, log: Callable[[str], None] = print,
+              on_progress: Callable[[Progress], None] | None = None) -> dict:
+    """Run a scenario as the world process; the summary (metrics, end reason, counters). ``summary["ok"]`` is
+    False when the run could not be made (agents or the service never became live)."""
+    from world.recording import RunRecorder
+
+    keys = Keys(run)
+    wall0 = time.perf_counter()
+    with open_session(connect) as session:
+        shell = WorldShell(session, keys, scenario, opts, log=log, on_progress=on_progress)
+        if stop is not None:
+            threading.Thread(target=lambda: (stop.wait(), shell.stop.set()), daemon=True).start()
+        recorder = None
+        try:
+            missing = shell.wait_ready()
+            if missing or not shell.service_live or shell.stop.is_set():
+                why = "interrupted while starting" if shell.stop.is_set() else (
+                    f"{len(missing)} agents never became live (e.g. {missing[:5]})" if missing
+                    else "the reservation service never became live")
+                log(f"voronav world: {why}")
+                summary = {"ok": False, "error": why, "run": run}
+                shell.publish_result(summary)
+                return summary
+            live_at = time.perf_counter() - wall0
+            if opts.mcap is not None:
+                corridors = detect_corridors(scenario.world, scenario.robot.radius, margin=scenario.planner.margin)
+                recorder = RunRecorder(opts.mcap, scenario, corridors,
+                                       meta={"run": run, "mode": opts.mode, "variant": scenario.planner.variant,
+                                             "stall_window": opts.stall_window, "runner": "processes",
+                                             **opts.meta})
+            fleet = FleetSim(scenario, stall_window=opts.stall_window, sink=recorder)
+            shell.run(fleet)
+            metrics = fleet.finish(time.perf_counter() - wall0)
+            summary = {"ok": fleet.end_reason != "interrupted", **metrics.to_dict(),
+                       "variant": scenario.planner.variant, "end_reason": fleet.end_reason, "run": run,
+                       "mode": opts.mode, "malformed": shell.inbox.total, "malformed_by_key": dict(
+                           shell.inbox.dropped), "service_failures": shell.service_failures,
+                       "live_after": live_at, "mcap": str(opts.mcap) if opts.mcap else None}
+            if recorder is not None:
+                recorder.finish(summary)
+                recorder = None
+            shell.publish_result(summary)
+            return summary
+        finally:
+            if recorder is not None:  # an exception: still leave a readable file
+                recorder.finish({"ok": False, "end_reason": "world error"})
+            shell.close()
