@@ -30,6 +30,22 @@ from world.messages import Progress, decode
 from world.scenario import Scenario, scenario_to_dict
 
 GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
+MEMORY_EVERY = 2.0  # s between samples of the agent processes' memory
+
+
+def process_memory_mb(pid: int) -> tuple[float, float] | None:
+    """(resident, proportional) memory of a process in MB from /proc (PSS splits shared pages among the processes
+    that map them); None when the process is gone or /proc is not there."""
+    try:
+        text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+    except OSError:
+        return None
+    vals = {}
+    for line in text.splitlines()[1:]:
+        parts = line.split()
+        if len(parts) >= 2 and parts[1].isdigit():
+            vals[parts[0].rstrip(":")] = int(parts[1]) / 1024.0
+    return vals.get("Rss", 0.0), vals.get("Pss", 0.0)
 
 
 def free_port() -> int:
@@ -87,6 +103,8 @@ class FleetRun:
     pids: dict[str, int]
     live_after: float | None  # wall s from the first spawn until every agent was live
     interrupted: bool = False
+    agent_rss_mb: dict[int, float] = field(default_factory=dict)  # peak sampled resident memory per agent
+    agent_pss_mb: dict[int, float] = field(default_factory=dict)  # peak sampled proportional memory per agent
 
 
 class Children:
@@ -202,6 +220,8 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
     t_spawn = time.monotonic()
+    rss: dict[int, float] = {}
+    pss: dict[int, float] = {}
     try:
         common = ["--run", run, "--connect", endpoint]
         children.spawn("reservation", ["reservation", *common])
@@ -215,7 +235,16 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
             children.spawn(f"agent-{a.id}", ["agent", "--id", str(a.id), *common,
                                              "--timeout", str(opts.start_timeout)])
         world = children.procs["world"]
+        next_sample = time.monotonic()
         while not done.is_set():
+            if time.monotonic() >= next_sample and live_at:
+                next_sample = time.monotonic() + MEMORY_EVERY
+                for a in sc.agents:
+                    proc = children.procs.get(f"agent-{a.id}")
+                    mem = process_memory_mb(proc.pid) if proc is not None else None
+                    if mem is not None:
+                        rss[a.id] = max(rss.get(a.id, 0.0), mem[0])
+                        pss[a.id] = max(pss.get(a.id, 0.0), mem[1])
             if interrupted.is_set():
                 log("voronav: interrupted: stopping the world (it finishes the MCAP file), then every child")
                 children.terminate(["world"], grace=30.0)
@@ -244,4 +273,4 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
                                         f"see {logs / 'world.log'}"}
     result.setdefault("mcap", str(mcap))
     return FleetRun(result, run, endpoint, codes, pids, (live_at[0] - t_spawn) if live_at else None,
-                    interrupted.is_set())
+                    interrupted.is_set(), rss, pss)
