@@ -6,7 +6,7 @@ it moves), declares its liveliness token, then answers every tick with a StepRep
 
 A tick names the cells that hold this robot's beacons for that tick; in lockstep the agent waits (bounded) until
 those batches are in, because callbacks of different subscribers are not ordered. In real-time mode it does not
-wait: it answers the newest tick at once with what has arrived. Nothing inside the tick blocks on the network:
+wait long: it answers the newest tick with what has arrived within a fifth of a tick. Nothing inside the tick blocks on the network:
 reservation requests go out with the reply and their answers come with later ticks.
 """
 
@@ -53,6 +53,7 @@ class AgentShell:
             ids = sorted(a.id for a in sc.agents)
             raise BusError(f"robot {robot} is not in the run's scenario (ids {ids[0]}..{ids[-1]})")
         self.realtime = info.get("mode") == "realtime"
+        self.dt = sc.dt
         self.cell_size = float(info["cell_size"])
         self.subscribe_radius = float(info["subscribe_radius"])
         lattice = scenario_lattice(sc)
@@ -136,7 +137,8 @@ class AgentShell:
         if missing:  # beacons from cells outside my subscriptions: this tick's are gone, subscribe for later
             self.missed_cells += len(missing)
             needed = [c for c in needed if c in self.cell_subs]
-        deadline = time.monotonic() + (0.0 if self.realtime else BATCH_WAIT)
+        # real time: the batches were published just before the tick; give them a fifth of a tick to arrive
+        deadline = time.monotonic() + (0.2 * self.dt if self.realtime else BATCH_WAIT)
         with self.cond:
             while True:
                 have = self.batches.get(tick.tick, {})

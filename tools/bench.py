@@ -1,7 +1,8 @@
-"""Benchmarks that print figures (never timed tests): ``voronav bench planner``."""
+"""Benchmarks that print figures (never timed tests): ``voronav bench planner``, ``voronav bench runtime``."""
 
 from __future__ import annotations
 
+import os
 import resource
 import statistics
 import sys
@@ -121,4 +122,154 @@ def format_planner(result: dict) -> str:
     lines.append(f"  ARA* cost == cost-to-go: {result['ara_matches_cost_to_go']}")
     lines.append(f"  path length (median)  {result['path_length_m']:8.2f} m")
     lines.append(f"  peak RSS              {result['peak_rss_mb']:8.1f} MB")
+    return "\n".join(lines)
+
+
+# ============================================================================================ runtime
+RUNTIME_COUNTS = (10, 30, 60, 200)
+ENV1_MAX_AGENTS = 60  # env1 holds up to 60 agents at 2 m spacing; more run in the warehouse
+RUNTIME_SPACING = 2.0
+RUNTIME_TARGETS = {"realtime_agents": 60, "complete_agents": 200, "rss_mb": 80.0}
+
+
+def runtime_scenario(count: int, *, time_limit: float | None = None):
+    """The scenario the runtime benchmark runs for ``count`` agents: env1 up to 60 agents, else the warehouse,
+    rows 2 m apart; ``time_limit`` (sim s) replaces the scenario's when given."""
+    from dataclasses import replace
+
+    name = "env1" if count <= ENV1_MAX_AGENTS else "warehouse"
+    sc = load_scenario(name, agents=count, spacing=RUNTIME_SPACING)
+    return replace(sc, time_limit=float(time_limit)) if time_limit else sc
+
+
+def _stats(values: dict) -> tuple[float | None, float | None]:
+    xs = [float(v) for v in values.values()]
+    return (round(_median(xs), 1), round(max(xs), 1)) if xs else (None, None)
+
+
+def _runtime_row(count: int, sc, fr, bench_wall: float) -> dict:
+    """One count's figures from a FleetRun."""
+    s = fr.summary
+    wall, sim, world_live = s.get("wall_time"), s.get("sim_time"), s.get("live_after")
+    steady = wall - world_live if wall is not None and world_live is not None else None
+    ratio = lambda w: (w / sim) if w is not None and sim else None  # noqa: E731
+    rss_med, rss_max = _stats(fr.agent_rss_mb)
+    pss_med, pss_max = _stats(fr.agent_pss_mb)
+    bad_exits = {k: v for k, v in fr.exit_codes.items() if v not in (0, None)}
+    return {"agents": count, "env": sc.name, "ok": bool(s.get("ok")), "end_reason": s.get("end_reason"),
+            "error": s.get("error"), "sim_s": sim, "wall_s": wall, "steady_wall_s": steady,
+            "wall_per_sim": ratio(wall), "steady_wall_per_sim": ratio(steady),
+            "tick_p50_ms": s.get("tick_p50_ms"), "tick_p99_ms": s.get("tick_p99_ms"),
+            "live_after_s": fr.live_after, "world_live_after_s": world_live,
+            "rss_mb_median": rss_med, "rss_mb_max": rss_max, "pss_mb_median": pss_med, "pss_mb_max": pss_max,
+            "memory_samples": len(fr.agent_rss_mb), "success_rate": s.get("success_rate"),
+            "arrived": s.get("arrived"), "collided": s.get("collided"), "deadlocked": s.get("deadlocked"),
+            "died": s.get("died"), "bench_wall_s": bench_wall, "bad_exit_codes": bad_exits,
+            "mcap": s.get("mcap")}
+
+
+def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode: str = "lockstep",
+                  time_limit: float | None = None, workdir: Path | None = None, progress=None) -> dict:
+    """Run the fleet (one process per robot) once per agent count and report speed, latency and memory.
+
+    Counts up to 60 run env1, more the warehouse, rows 2 m apart. Each MCAP (and the children's logs, in
+    ``<mcap>.logs/``) goes to ``workdir``, or to a temporary folder that is removed unless a run failed.
+    ``progress`` gets one line per count (and one every 30 s of a run)."""
+    import shutil
+
+    from tools.orchestrator import FleetOptions, run_fleet
+
+    say = progress or (lambda msg: None)
+    keep = workdir is not None
+    root = Path(workdir) if keep else Path(tempfile.mkdtemp(prefix="voronav-bench-runtime-"))
+    root.mkdir(parents=True, exist_ok=True)
+    rows: list[dict] = []
+    t_bench = time.perf_counter()
+    for k, n in enumerate(counts):
+        sc = runtime_scenario(n, time_limit=time_limit)
+        say(f"[{k + 1}/{len(counts)}] {n} agents on {sc.name} ({mode}, time limit {sc.time_limit:g} s): "
+            f"starting {n + 2} processes")
+        mcap = root / f"runtime-{sc.name}-{n}.mcap"
+        last = [time.perf_counter()]
+
+        def on_progress(p, n=n) -> None:
+            if time.perf_counter() - last[0] >= 30.0 or p.done:
+                last[0] = time.perf_counter()
+                say(f"    {n} agents: sim {p.t:6.1f} s, arrived {p.arrived}/{p.agents}, collided {p.collided}")
+
+        opts = FleetOptions(mode=mode, mcap=mcap, start_timeout=max(300.0, 3.0 * n))
+        t0 = time.perf_counter()
+        fr = run_fleet(sc, opts, on_progress=on_progress, log=say)
+        row = _runtime_row(n, sc, fr, time.perf_counter() - t0)
+        row["logs"] = str(mcap.with_suffix(".logs"))
+        rows.append(row)
+        keep |= not row["ok"]
+        say(f"    {n} agents: {'done' if row['ok'] else 'FAILED'} in {row['bench_wall_s']:.0f} s "
+            f"({row['end_reason'] or row['error']})")
+        if fr.interrupted:
+            break
+    out = {"mode": mode, "counts": list(counts), "rows": rows, "targets": dict(RUNTIME_TARGETS),
+           "bench_wall_s": time.perf_counter() - t_bench, "cpus": os.cpu_count(),
+           "workdir": str(root) if keep else None}
+    if not keep:
+        shutil.rmtree(root, ignore_errors=True)
+    return out
+
+
+def runtime_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
+    """(target, met or None when not measured, detail) for the runtime benchmark's three targets."""
+    t = result.get("targets", RUNTIME_TARGETS)
+    by_n = {r["agents"]: r for r in result["rows"]}
+    out: list[tuple[str, bool | None, str]] = []
+    rt = by_n.get(t["realtime_agents"])
+    label = f"{t['realtime_agents']} agents {result.get('mode', 'lockstep')} at least as fast as real time"
+    if rt is None or rt.get("steady_wall_per_sim") is None:
+        out.append((label, None, "not measured"))
+    else:
+        out.append((label, rt["steady_wall_per_sim"] <= 1.0,
+                    f"steady wall/sim {rt['steady_wall_per_sim']:.2f} (total {rt['wall_per_sim']:.2f})"))
+    big = by_n.get(t["complete_agents"])
+    label = f"{t['complete_agents']} agents complete a run"
+    if big is None:
+        out.append((label, None, "not measured"))
+    else:
+        out.append((label, bool(big["ok"]), str(big.get("end_reason") or big.get("error"))))
+    maxes = [(r["rss_mb_max"], r["agents"]) for r in result["rows"] if r.get("rss_mb_max") is not None]
+    label = f"<= {t['rss_mb']:g} MB resident per agent process"
+    if not maxes:
+        out.append((label, None, "not measured"))
+    else:
+        worst, n = max(maxes)
+        out.append((label, worst <= t["rss_mb"], f"max RSS {worst:.1f} MB (at {n} agents)"))
+    return out
+
+
+def format_runtime(result: dict) -> str:
+    """Human-readable table of a runtime benchmark, with the targets."""
+    def f(v, spec: str = ".1f") -> str:
+        return "-" if v is None else format(v, spec)
+
+    head = (f"{'agents':>6} {'env':<9} {'sim s':>6} {'wall s':>7} {'w/sim':>6} {'steady':>6} {'tick p50':>8} "
+            f"{'p99 ms':>7} {'live s':>6} {'RSS med/max':>12} {'PSS med/max':>12} {'success':>7} {'coll':>4} "
+            f"{'dead':>4}  end")
+    lines = [f"runtime benchmark: one process per robot, {result.get('mode', 'lockstep')}, "
+             f"{result.get('cpus') or '?'} CPUs, bench wall {f(result.get('bench_wall_s'), '.0f')} s", head]
+    for r in result["rows"]:
+        end = r.get("end_reason") or ("FAILED: " + str(r.get("error")))
+        lines.append(
+            f"{r['agents']:>6} {r['env']:<9} {f(r.get('sim_s')):>6} {f(r.get('wall_s')):>7} "
+            f"{f(r.get('wall_per_sim'), '.2f'):>6} {f(r.get('steady_wall_per_sim'), '.2f'):>6} "
+            f"{f(r.get('tick_p50_ms'), '.2f'):>8} {f(r.get('tick_p99_ms'), '.2f'):>7} "
+            f"{f(r.get('live_after_s')):>6} {f(r.get('rss_mb_median')) + '/' + f(r.get('rss_mb_max')):>12} "
+            f"{f(r.get('pss_mb_median')) + '/' + f(r.get('pss_mb_max')):>12} "
+            f"{f(r.get('success_rate'), '.2f'):>7} "
+            f"{f(r.get('collided'), 'd'):>4} {f(r.get('deadlocked'), 'd'):>4}  {end}")
+    lines.append("  w/sim: wall s per sim s with start-up; steady: without the wait until all were live;")
+    lines.append("  live s: first spawn to every agent live; memory: peak sampled MB per agent process")
+    lines.append("targets:")
+    for label, met, detail in runtime_verdicts(result):
+        mark = "  -- " if met is None else ("  ok " if met else "  MISS")
+        lines.append(f"{mark} {label}: {detail}")
+    if result.get("workdir"):
+        lines.append(f"recordings and logs kept in {result['workdir']}")
     return "\n".join(lines)

@@ -106,6 +106,31 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
     return 0
 
 
+def _agent_counts(text: str) -> list[int]:
+    try:
+        counts = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"expected agent counts of at least 1, got {text!r}")
+    return counts
+
+
+def cmd_bench_runtime(args: argparse.Namespace) -> int:
+    """``voronav bench runtime``: one fleet run per agent count; the table, JSON on the last line."""
+    from tools.bench import bench_runtime, format_runtime
+
+    def progress(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    result = bench_runtime(args.agents, mode=args.mode, time_limit=args.time_limit,
+                           workdir=Path(args.keep) if args.keep else None, progress=progress)
+    print(format_runtime(result))
+    if args.json:
+        print(json.dumps(result))
+    return 0 if all(r["ok"] for r in result["rows"]) else 1
+
+
 def _print_metrics(m: dict, title: str) -> None:
     rows = [("agents", m["agents"]), ("arrived", m["arrived"]), ("collided", m["collided"]),
             ("deadlocked", m["deadlocked"]), ("success rate", m["success_rate"]),
@@ -224,7 +249,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
         fr = run_fleet(sc, opts, on_progress=lambda p: bar.update(p.t, p.arrived, p.collided))
     m = dict(fr.summary)
-    m["live_after"] = fr.live_after
+    m["agents_live_after"] = fr.live_after
     if fr.interrupted:
         print(f"voronav: interrupted; partial recording in {m.get('mcap')}", file=sys.stderr)
         return 130
@@ -290,9 +315,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_table(args: argparse.Namespace) -> int:
     from tools.table import format_table, run_table
 
-    if not args.inprocess:
-        raise VoronavError("the fleet runtime is not built yet: run the table with --inprocess")
-    rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.quiet)
+    rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.quiet,
+                     processes=not args.inprocess, folder=Path(args.output))
     print(format_table(rows))
     if args.json:
         print(json.dumps({"rows": rows}))
@@ -371,8 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("table", help="the paper's Table I: every row for independent and full")
-    p.add_argument("--inprocess", action="store_true", help="run every row in-process")
-    p.add_argument("--jobs", type=_positive_int, default=2, help="runs in parallel (default 2)")
+    p.add_argument("--inprocess", action="store_true", help="run every row in-process (default: as processes)")
+    p.add_argument("--jobs", type=_positive_int, default=2, help="in-process runs in parallel (default 2)")
+    p.add_argument("-o", "--output", default="runs/table", help="folder for the runs' MCAP files (processes)")
     p.add_argument("--rows", help="only these rows, e.g. env1:4:20,env2:2:40")
     p.add_argument("--variants", default="independent,full", help="comma-separated (default independent,full)")
     p.add_argument("--json", action="store_true", help="also print {\"rows\": [...]} as JSON on the last line")
@@ -387,6 +412,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ara-queries", type=_positive_int, default=3, help="ARA* queries to time")
     p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p.set_defaults(func=cmd_bench_planner)
+    p = bench.add_parser("runtime", help="fleet runs (one process per robot): speed, tick latency, memory")
+    p.add_argument("--agents", type=_agent_counts, default=[10, 30, 60, 200], metavar="N,N,...",
+                   help="agent counts, comma-separated (default 10,30,60,200; up to 60 on env1, more on the "
+                        "warehouse; rows 2 m apart)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="default lockstep")
+    p.add_argument("--time-limit", type=_positive_float, metavar="S", help="sim s per run (default: the "
+                   "scenario's)")
+    p.add_argument("--keep", metavar="DIR", help="write the recordings and logs here and keep them "
+                   "(default: a temporary folder, kept only when a run fails)")
+    p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
+    p.set_defaults(func=cmd_bench_runtime)
     return parser
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import sys
+from pathlib import Path
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
@@ -118,9 +119,24 @@ def _one_run(env: str, spacing: float, agents: int, variant: str) -> dict:
     return result.metrics.to_dict()
 
 
+def _one_fleet(env: str, spacing: float, agents: int, variant: str, folder: Path) -> dict:
+    """One run as a fleet of processes (world, reservation service, one process per robot)."""
+    from tools.orchestrator import FleetOptions, run_fleet
+    from world.scenario import load_scenario
+
+    sc = load_scenario(env, agents=agents, spacing=spacing, variant=variant)
+    fr = run_fleet(sc, FleetOptions(mcap=folder / f"{env}-{spacing:g}m-{agents}-{variant}.mcap"))
+    if not fr.summary.get("ok"):
+        raise VoronavError(f"{env} {spacing:g} m {agents} agents {variant}: the run could not be made: "
+                           f"{fr.summary.get('error', fr.summary.get('end_reason'))}")
+    return {k: v for k, v in fr.summary.items()}
+
+
 def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "independent,full",
-              progress: bool = True) -> list[dict]:
-    """Run the chosen rows of Table I for the chosen variants, ``jobs`` runs at a time, with a progress bar."""
+              progress: bool = True, processes: bool = False, folder: Path | None = None) -> list[dict]:
+    """Run the chosen rows of Table I for the chosen variants with a progress bar: in-process, ``jobs`` runs at
+    a time, or (``processes``) each run as a fleet of processes, one run at a time (a fleet uses every core),
+    recorded to ``folder``."""
     from tqdm import tqdm
 
     chosen = [v.strip() for v in variants.split(",") if v.strip()]
@@ -131,7 +147,13 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
     work.sort(key=lambda w: -w[2])  # the longest runs first keeps both workers busy to the end
     results: dict[tuple[str, float, int, str], dict] = {}
     bar = tqdm(total=len(work), unit="run", disable=not progress, file=sys.stderr)
-    if jobs <= 1:
+    if processes:
+        folder = Path(folder or "runs/table")
+        for w in work:
+            bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
+            results[w] = _one_fleet(*w, folder)
+            bar.update(1)
+    elif jobs <= 1:
         for w in work:
             bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
             results[w] = _one_run(*w)

@@ -8,6 +8,10 @@ independent lattice paths average 37-41 m, like the paper's "AD* Planner" column
 - ``env1``: 24 m x 43 m, one 6 m band of shelving across the middle, five 1 m passageways.
 - ``env2``: 24 m x 41.5 m, two 4 m bands whose passageways are staggered (three above, two below), so every
   route zig-zags through two passageways.
+- ``warehouse``: a larger warehouse built like ``env1`` for 200 agents: 60 m x 38 m, one 6 m band with twelve
+  1 m passageways 5 m apart, rows of 25 robots (default 200 agents at 2 m vertical spacing). Its rows span
+  48 m, so the point-reflected trips range from 22 m (centre of the inner row) to 59 m (the corners) and
+  average 39 m in a straight line.
 
 Heights and the rows generator's layout were tuned so that every row of the paper's Table I averages 37-41 m of
 independent lattice path (a test checks it). Each group's rows hold up to 10 robots 2 m apart, so up to 20 agents
@@ -27,7 +31,7 @@ from shapely.geometry import Polygon, box
 from world.errors import ScenarioError
 from world.geometry import WorldMap
 
-BUILTIN_NAMES = ("env1", "env2")
+BUILTIN_NAMES = ("env1", "env2", "warehouse")
 DEFAULT_AGENTS = 20
 DEFAULT_SPACING = 4.0
 
@@ -35,11 +39,20 @@ PASSAGE_WIDTH = 1.0
 WIDTH = 24.0
 ENV1_HEIGHT = 43.0
 ENV2_HEIGHT = 41.5
+WAREHOUSE_WIDTH = 60.0
+WAREHOUSE_HEIGHT = 38.0
+WAREHOUSE_PASSAGES = 12
+WAREHOUSE_PASSAGE_PITCH = 5.0
 
 # The rows generator: robots per row, horizontal spacing between robots of a row, margin from the map's edge.
 PER_ROW = 10
 ROW_PITCH = 2.0
 EDGE_MARGIN = 2.0
+WAREHOUSE_PER_ROW = 25
+
+# Per built-in map (by map name): robots per row of the rows generator, and the agents table's defaults.
+BUILTIN_PER_ROW = {"warehouse": WAREHOUSE_PER_ROW}
+BUILTIN_AGENT_DEFAULTS: dict[str, dict[str, float]] = {"warehouse": {"count": 200, "spacing": 2.0}}
 
 
 def _band(y0: float, y1: float, passage_centres: list[float], width: float = WIDTH) -> list[Polygon]:
@@ -71,23 +84,42 @@ def env2_map() -> WorldMap:
     return WorldMap((0.0, 0.0, WIDTH, ENV2_HEIGHT), tuple(upper + lower), name="env2")
 
 
+def warehouse_passages() -> list[float]:
+    """The warehouse's passageway centres: ``WAREHOUSE_PASSAGES`` of them, ``WAREHOUSE_PASSAGE_PITCH`` apart,
+    symmetric about the middle (2.5, 7.5, ..., 57.5)."""
+    cx = WAREHOUSE_WIDTH / 2
+    n = WAREHOUSE_PASSAGES
+    return [cx + (k - (n - 1) / 2) * WAREHOUSE_PASSAGE_PITCH for k in range(n)]
+
+
+def warehouse_map() -> WorldMap:
+    """A larger warehouse built like env1 for 200 agents: one 6 m band with twelve passageways."""
+    mid = WAREHOUSE_HEIGHT / 2
+    obstacles = _band(mid - 3.0, mid + 3.0, warehouse_passages(), width=WAREHOUSE_WIDTH)
+    return WorldMap((0.0, 0.0, WAREHOUSE_WIDTH, WAREHOUSE_HEIGHT), tuple(obstacles), name="warehouse")
+
+
 def builtin_map(name: str) -> WorldMap:
     """The map of a built-in environment by name."""
     if name == "env1":
         return env1_map()
     if name == "env2":
         return env2_map()
+    if name == "warehouse":
+        return warehouse_map()
     raise ScenarioError(f"unknown built-in environment {name!r}; known: {', '.join(BUILTIN_NAMES)}", key="map.builtin")
 
 
 Pose = tuple[float, float, float]
 
 
-def rows_agents(world_map: WorldMap, count: int, spacing: float) -> list[tuple[Pose, Pose]]:
+def rows_agents(world_map: WorldMap, count: int, spacing: float,
+                per_row: int | None = None) -> list[tuple[Pose, Pose]]:
     """Two groups in rows at the top and bottom of the map that swap sides.
 
-    Agents alternate between the top group and the bottom group. Each group fills rows of up to ``PER_ROW`` robots
-    ``ROW_PITCH`` apart, centred horizontally; rows are ``spacing`` apart vertically (the paper's "vertical agent
+    Agents alternate between the top group and the bottom group. Each group fills rows of up to ``per_row``
+    robots (default: ``BUILTIN_PER_ROW`` for the map's name, else ``PER_ROW``) ``ROW_PITCH`` apart, centred
+    horizontally; rows are ``spacing`` apart vertically (the paper's "vertical agent
     spacing"), starting ``EDGE_MARGIN`` from the top (bottom) edge. Each goal is the start reflected through the
     map's centre, so every robot crosses the shelving and the two groups' streams meet in the passageways.
     """
@@ -95,13 +127,17 @@ def rows_agents(world_map: WorldMap, count: int, spacing: float) -> list[tuple[P
         raise ScenarioError(f"agent count must be at least 1, got {count}", key="agents.count")
     if not spacing > 0:
         raise ScenarioError(f"spacing must be positive, got {spacing}", key="agents.spacing")
+    if per_row is None:
+        per_row = BUILTIN_PER_ROW.get(world_map.name, PER_ROW)
+    if per_row < 1:
+        raise ScenarioError(f"robots per row must be at least 1, got {per_row}", key="agents")
     xmin, ymin, xmax, ymax = world_map.bounds
     cx = (xmin + xmax) / 2
     cy = (ymin + ymax) / 2
     n_top = count - count // 2
     n_bottom = count // 2
     out: list[tuple[Pose, Pose]] = []
-    slots = {True: _group_slots(n_top), False: _group_slots(n_bottom)}
+    slots = {True: _group_slots(n_top, per_row), False: _group_slots(n_bottom, per_row)}
     taken = {True: 0, False: 0}
     for a in range(count):
         top = a % 2 == 0
@@ -119,11 +155,11 @@ def rows_agents(world_map: WorldMap, count: int, spacing: float) -> list[tuple[P
     return out
 
 
-def _group_slots(n: int) -> list[tuple[int, float]]:
-    """(row, horizontal offset from the centre) for the n robots of one group."""
+def _group_slots(n: int, per_row: int = PER_ROW) -> list[tuple[int, float]]:
+    """(row, horizontal offset from the centre) for the n robots of one group, ``per_row`` to a row."""
     slots: list[tuple[int, float]] = []
-    for row in range(math.ceil(n / PER_ROW)):
-        in_row = min(PER_ROW, n - row * PER_ROW)
+    for row in range(math.ceil(n / per_row)):
+        in_row = min(per_row, n - row * per_row)
         for c in range(in_row):
             slots.append((row, (c - (in_row - 1) / 2) * ROW_PITCH))
     return slots

@@ -152,7 +152,9 @@ class FleetSim:
         replies: dict[int, list[ReservationReply]] = defaultdict(list)
         for rid, msg in self.resv_channel.deliver(k):
             if rid == SERVICE and isinstance(msg, ReservationRequest):
-                requests.append(msg)
+                row = self.rows.get(msg.robot)
+                if row is not None and self.state.alive[row]:  # a dead robot's requests in flight are void
+                    requests.append(msg)
             elif isinstance(msg, ReservationReply) and rid in self.rows:
                 replies[int(rid)].append(msg)
         self._deliveries = Deliveries(k, t, batches, dict(per_robot),

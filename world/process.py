@@ -297,7 +297,7 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
                        "variant": scenario.planner.variant, "end_reason": fleet.end_reason, "run": run,
                        "mode": opts.mode, "malformed": shell.inbox.total, "malformed_by_key": dict(
                            shell.inbox.dropped), "service_failures": shell.service_failures,
-                       "live_after": live_at, "mcap": str(opts.mcap) if opts.mcap else None}
+                       "world_ready_after": live_at, "mcap": str(opts.mcap) if opts.mcap else None}
             if recorder is not None:
                 recorder.finish(summary)
                 recorder = None

@@ -15,7 +15,7 @@ TOML layout. Only ``[map]`` and ``[agents]`` are required; every other key is op
     # source = "..."          # written by scenario_to_dict to record the origin; ignored on load
 
     [map]                     # exactly one of builtin / bounds / movingai:
-    builtin = "env1"          # "env1" | "env2"
+    builtin = "env1"          # "env1" | "env2" | "warehouse"
     # bounds = [xmin, ymin, xmax, ymax]
     # obstacles = [[[x, y], [x, y], [x, y]], ...]   # with bounds, optional: simple polygons, or tables
     #                           {exterior = [[x, y], ...], holes = [[[x, y], ...], ...]}
@@ -720,7 +720,8 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str, base_dir: Path |
 
 
 def _builtin_data(name: str) -> dict[str, Any]:
-    return {"name": name, "map": {"builtin": name}, "agents": {"generator": "rows"}}
+    defaults = getattr(_environments(BUILTIN_PREFIX + name), "BUILTIN_AGENT_DEFAULTS", {}).get(name, {})
+    return {"name": name, "map": {"builtin": name}, "agents": {"generator": "rows", **defaults}}
 
 
 def load_scenario(spec: str | Path, *, agents: int | None = None, spacing: float | None = None,

@@ -1,0 +1,114 @@
+"""Real processes over real Zenoh on loopback: a router in the test process, the world, the reservation
+service and one process per robot, spawned and ended by pid (tools.orchestrator.Children)."""
+
+from __future__ import annotations
+
+import json
+import secrets
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tools.orchestrator import Children, open_router
+from world.keys import Keys
+from world.scenario import Scenario, load_scenario, scenario_to_dict
+
+DATA = Path(__file__).resolve().parent.parent / "data"
+ROOM = DATA / "e2e_room.toml"
+
+
+def child_pids(pid: int) -> list[int]:
+    """Pids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    """True while ``pid`` exists and is not a zombie."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return text[text.rindex(")") + 2:].split()[0] != "Z"
+
+
+class Fleet:
+    """A run whose processes the test starts itself, as a user on several machines would (``--connect``)."""
+
+    def __init__(self, tmp: Path, sc: Scenario, *, mode: str = "lockstep", start: bool = True) -> None:
+        self.sc = sc
+        self.router, self.endpoint = open_router()
+        self.run = f"e2e-{secrets.token_hex(3)}"
+        self.keys = Keys(self.run)
+        self.mcap = tmp / f"{self.run}.mcap"
+        self.logs = tmp / f"{self.run}.logs"
+        self.logs.mkdir()
+        resolved = self.logs / "scenario.json"
+        resolved.write_text(json.dumps(scenario_to_dict(sc)))
+        self.result: dict = {}
+        self.done = threading.Event()
+        self.progress = threading.Event()
+        self._subs = [self.router.declare_subscriber(self.keys.result, self._on_result),
+                      self.router.declare_subscriber(self.keys.progress, lambda _s: self.progress.set())]
+        self.children = Children(self.logs)
+        common = ["--run", self.run, "--connect", self.endpoint]
+        if start:
+            self.children.spawn("reservation", ["reservation", *common])
+            self.children.spawn("world", ["world", "--resolved", str(resolved), *common, "--mode", mode,
+                                          "--mcap", str(self.mcap), "--agent-timeout", "60"])
+            for a in sc.agents:
+                self.children.spawn(f"agent-{a.id}", ["agent", "--id", str(a.id), *common])
+
+    def _on_result(self, sample) -> None:
+        self.result.update(json.loads(bytes(sample.payload)))
+        self.done.set()
+
+    def pid(self, name: str) -> int:
+        return self.children.procs[name].pid
+
+    def wait(self, timeout: float) -> dict:
+        """The world's result (bounded wait), after every child has exited by itself."""
+        assert self.done.wait(timeout), f"no result within {timeout} s; logs in {self.logs}"
+        deadline = time.monotonic() + 30
+        for name, p in self.children.procs.items():
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        return self.result
+
+    def log(self, name: str) -> str:
+        return (self.logs / f"{name}.log").read_text()
+
+    def close(self) -> None:
+        self.children.terminate(list(self.children.procs), grace=5.0)
+        self.children.close()
+        for s in self._subs:
+            s.undeclare()
+        self.router.close()
+
+
+@pytest.fixture
+def fleet_factory(tmp_path):
+    made: list[Fleet] = []
+
+    def make(sc: Scenario, **kw) -> Fleet:
+        f = Fleet(tmp_path, sc, **kw)
+        made.append(f)
+        return f
+
+    yield make
+    for f in made:
+        f.close()
+
+
+@pytest.fixture(scope="session")
+def room() -> Scenario:
+    return load_scenario(ROOM)
