@@ -24,7 +24,7 @@ from typing import Callable
 
 import zenoh
 
-from world.bus import BusError, zenoh_config
+from world.bus import BusError, open_session, zenoh_config
 from world.keys import Keys, check_run_id
 from world.messages import Progress, decode
 from world.scenario import Scenario, scenario_to_dict
@@ -171,7 +171,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     router = None
     if opts.connect:
         endpoint = opts.connect
-        session = zenoh.open(zenoh_config(connect=endpoint))
+        session = open_session(endpoint)
     else:
         router, endpoint = open_router()
         session = router

@@ -50,6 +50,7 @@ def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode:
 
 def open_session(connect: str) -> zenoh.Session:
     """A client session on the router at ``connect``; BusError when it cannot be reached."""
+    check_endpoint(connect)
     try:
         return zenoh.open(zenoh_config(connect=connect))
     except Exception as exc:  # zenoh raises ZError with the reason

@@ -1,0 +1,52 @@
+"""The process commands against a router the test opens, as on several machines (--connect), and their errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tools.orchestrator import child_env, open_router
+
+REPO = Path(__file__).resolve().parents[2]
+ROOM = REPO / "tests" / "data" / "e2e_room.toml"
+
+
+def voronav(*args, timeout=180.0):
+    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=REPO, env=child_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_run_against_an_existing_router(tmp_path):
+    router, endpoint = open_router()
+    try:
+        proc = voronav("run", str(ROOM), "--connect", endpoint, "--run", "on-router", "--json", "--quiet",
+                       "-o", str(tmp_path / "r.mcap"))
+    finally:
+        router.close()
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert doc["run"] == "on-router" and doc["success_rate"] == 1.0
+
+
+def test_bad_endpoint_is_named():
+    proc = voronav("world", "env1", "--run", "x", "--connect", "localhost")
+    assert proc.returncode == 2 and "endpoint 'localhost' is not valid" in proc.stderr
+
+
+def test_unreachable_router_is_an_error_not_a_hang():
+    proc = voronav("agent", "--id", "0", "--run", "x", "--connect", "tcp/127.0.0.1:1", timeout=60)
+    assert proc.returncode == 2 and "cannot reach the Zenoh router" in proc.stderr
+
+
+def test_agent_of_a_run_nobody_serves_gives_up():
+    router, endpoint = open_router()
+    try:
+        proc = voronav("agent", "--id", "0", "--run", "no-such-run", "--connect", endpoint, "--timeout", "1")
+    finally:
+        router.close()
+    assert proc.returncode == 2 and "nobody answers" in proc.stdout + proc.stderr
+
+
+def test_bad_run_id_is_named():
+    proc = voronav("run", str(ROOM), "--run", "bad id!")
+    assert proc.returncode == 2 and "run id 'bad id!' is not valid" in proc.stderr
