@@ -168,12 +168,59 @@ def _runtime_row(count: int, sc, fr, bench_wall: float) -> dict:
             "mcap": s.get("mcap")}
 
 
+def _mem_available_mb() -> float | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+class _MemoryGuard:
+    """Interrupts the current fleet run (SIGINT to this process, which run_fleet handles by stopping the
+    world, then every child) when the machine's available memory falls below ``floor_mb``: better a reported
+    abort than the OOM killer picking processes. Only armed in the main thread (where run_fleet catches it)."""
+
+    def __init__(self, floor_mb: float) -> None:
+        import threading
+
+        self.floor_mb = floor_mb
+        self.tripped: float | None = None  # MemAvailable (MB) when it fired
+        self.lowest: float | None = None
+        self._stop = threading.Event()
+        self._thread = None
+        if floor_mb > 0 and threading.current_thread() is threading.main_thread() and _mem_available_mb():
+            self._thread = threading.Thread(target=self._watch, daemon=True)
+            self._thread.start()
+
+    def _watch(self) -> None:
+        import signal
+
+        while not self._stop.wait(0.5):
+            avail = _mem_available_mb()
+            if avail is None:
+                continue
+            self.lowest = avail if self.lowest is None else min(self.lowest, avail)
+            if avail < self.floor_mb and self.tripped is None:
+                self.tripped = avail
+                os.kill(os.getpid(), signal.SIGINT)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
 def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode: str = "lockstep",
-                  time_limit: float | None = None, workdir: Path | None = None, progress=None) -> dict:
+                  time_limit: float | None = None, workdir: Path | None = None, memory_floor_mb: float = 1024.0,
+                  progress=None) -> dict:
     """Run the fleet (one process per robot) once per agent count and report speed, latency and memory.
 
     Counts up to 60 run env1, more the warehouse, rows 2 m apart. Each MCAP (and the children's logs, in
     ``<mcap>.logs/``) goes to ``workdir``, or to a temporary folder that is removed unless a run failed.
+    A run is interrupted when the machine's available memory falls below ``memory_floor_mb`` (0: never).
     ``progress`` gets one line per count (and one every 30 s of a run)."""
     import shutil
 
@@ -199,14 +246,23 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
 
         opts = FleetOptions(mode=mode, mcap=mcap, start_timeout=max(300.0, 3.0 * n))
         t0 = time.perf_counter()
-        fr = run_fleet(sc, opts, on_progress=on_progress, log=say)
+        guard = _MemoryGuard(memory_floor_mb)
+        try:
+            fr = run_fleet(sc, opts, on_progress=on_progress, log=say)
+        finally:
+            guard.close()
         row = _runtime_row(n, sc, fr, time.perf_counter() - t0)
         row["logs"] = str(mcap.with_suffix(".logs"))
+        row["min_mem_available_mb"] = None if guard.lowest is None else round(guard.lowest)
+        if guard.tripped is not None:
+            row.update(ok=False, error=f"aborted: available memory fell to {guard.tripped:.0f} MB "
+                                       f"(floor {memory_floor_mb:g} MB)")
+            say(f"    {n} agents: {row['error']}")
         rows.append(row)
         keep |= not row["ok"]
         say(f"    {n} agents: {'done' if row['ok'] else 'FAILED'} in {row['bench_wall_s']:.0f} s "
             f"({row['end_reason'] or row['error']})")
-        if fr.interrupted:
+        if fr.interrupted and guard.tripped is None:
             break
     out = {"mode": mode, "counts": list(counts), "rows": rows, "targets": dict(RUNTIME_TARGETS),
            "bench_wall_s": time.perf_counter() - t_bench, "cpus": os.cpu_count(),
@@ -255,7 +311,7 @@ def format_runtime(result: dict) -> str:
     lines = [f"runtime benchmark: one process per robot, {result.get('mode', 'lockstep')}, "
              f"{result.get('cpus') or '?'} CPUs, bench wall {f(result.get('bench_wall_s'), '.0f')} s", head]
     for r in result["rows"]:
-        end = r.get("end_reason") or ("FAILED: " + str(r.get("error")))
+        end = r.get("end_reason") if r.get("ok") else f"FAILED: {r.get('error') or r.get('end_reason')}"
         lines.append(
             f"{r['agents']:>6} {r['env']:<9} {f(r.get('sim_s')):>6} {f(r.get('wall_s')):>7} "
             f"{f(r.get('wall_per_sim'), '.2f'):>6} {f(r.get('steady_wall_per_sim'), '.2f'):>6} "

@@ -124,7 +124,8 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     result = bench_runtime(args.agents, mode=args.mode, time_limit=args.time_limit,
-                           workdir=Path(args.keep) if args.keep else None, progress=progress)
+                           workdir=Path(args.keep) if args.keep else None, memory_floor_mb=args.memory_floor,
+                           progress=progress)
     print(format_runtime(result))
     if args.json:
         print(json.dumps(result))
@@ -421,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "scenario's)")
     p.add_argument("--keep", metavar="DIR", help="write the recordings and logs here and keep them "
                    "(default: a temporary folder, kept only when a run fails)")
+    p.add_argument("--memory-floor", type=float, default=1024.0, metavar="MB", help="interrupt a run when the "
+                   "machine's available memory falls below this (default 1024; 0: never)")
     p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p.set_defaults(func=cmd_bench_runtime)
     return parser
