@@ -237,11 +237,11 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
         say(f"[{k + 1}/{len(counts)}] {n} agents on {sc.name} ({mode}, time limit {sc.time_limit:g} s): "
             f"starting {n + 2} processes")
         mcap = root / f"runtime-{sc.name}-{n}.mcap"
-        last = [time.perf_counter()]
+        last = [time.perf_counter(), False]
 
         def on_progress(p, n=n) -> None:
-            if time.perf_counter() - last[0] >= 30.0 or p.done:
-                last[0] = time.perf_counter()
+            if time.perf_counter() - last[0] >= 30.0 or (p.done and not last[1]):
+                last[0], last[1] = time.perf_counter(), bool(p.done)
                 say(f"    {n} agents: sim {p.t:6.1f} s, arrived {p.arrived}/{p.agents}, collided {p.collided}")
 
         opts = FleetOptions(mode=mode, mcap=mcap, start_timeout=max(300.0, 3.0 * n))
@@ -289,7 +289,8 @@ def runtime_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
     if big is None:
         out.append((label, None, "not measured"))
     else:
-        out.append((label, bool(big["ok"]), str(big.get("end_reason") or big.get("error"))))
+        detail = big.get("end_reason") if big["ok"] else (big.get("error") or big.get("end_reason"))
+        out.append((label, bool(big["ok"]), str(detail)))
     maxes = [(r["rss_mb_max"], r["agents"]) for r in result["rows"] if r.get("rss_mb_max") is not None]
     label = f"<= {t['rss_mb']:g} MB resident per agent process"
     if not maxes:

@@ -298,6 +298,25 @@ def cmd_reservation(args: argparse.Namespace) -> int:
     return serve(args.run, args.connect, stop=stop, timeout=args.timeout, log=lambda m: print(m, flush=True))
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from world.bus import BusError, zenoh_config
+
+    stop = _install_stop()
+    try:
+        session = zenoh.open(zenoh_config(mode="router", listen=args.listen))
+    except BusError:
+        raise
+    except Exception as exc:  # zenoh says why (port taken, bad address)
+        raise VoronavError(f"cannot listen on {args.listen}: {exc}") from None
+    with session:
+        print(f"voronav router: listening on {args.listen} (Ctrl-C to stop)", flush=True)
+        while not stop.wait(0.5):
+            pass
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from tools.runfile import load_run, recompute_metrics
 
@@ -389,6 +408,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=_positive_float, default=120.0, help="s to wait for the world (default 120)")
     _bus_args(p)
     p.set_defaults(func=cmd_reservation)
+
+    p = sub.add_parser("router", help="a Zenoh router for runs spread over several machines")
+    p.add_argument("--listen", default="tcp/0.0.0.0:7447", metavar="ENDPOINT",
+                   help="where to listen (default tcp/0.0.0.0:7447)")
+    p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("report", help="recompute a run's metrics from its MCAP file")
     p.add_argument("mcap", help="the run's .mcap file")

@@ -50,3 +50,32 @@ def test_agent_of_a_run_nobody_serves_gives_up():
 def test_bad_run_id_is_named():
     proc = voronav("run", str(ROOM), "--run", "bad id!")
     assert proc.returncode == 2 and "run id 'bad id!' is not valid" in proc.stderr
+
+
+def test_a_whole_run_on_a_voronav_router(tmp_path):
+    """The several-machines recipe of the README on one machine: router, world, service, agents, by hand."""
+    import time
+
+    from tools.orchestrator import Children, free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    kids = Children(tmp_path)
+    try:
+        kids.spawn("router", ["router", "--listen", endpoint])
+        common = ["--run", "by-hand", "--connect", endpoint]
+        deadline = time.monotonic() + 30
+        while "listening" not in (tmp_path / "router.log").read_text() and time.monotonic() < deadline:
+            time.sleep(0.1)  # polling the router's log line, bounded
+        kids.spawn("world", ["world", str(ROOM), *common, "--mcap", str(tmp_path / "h.mcap")])
+        kids.spawn("reservation", ["reservation", *common])
+        for i in range(4):
+            kids.spawn(f"agent-{i}", ["agent", "--id", str(i), *common])
+        assert kids.procs["world"].wait(timeout=180) == 0, (tmp_path / "world.log").read_text()
+        for i in range(4):
+            assert kids.procs[f"agent-{i}"].wait(timeout=30) == 0
+        assert kids.procs["reservation"].wait(timeout=30) == 0
+        summary = json.loads((tmp_path / "world.log").read_text().strip().splitlines()[-1])
+        assert summary["success_rate"] == 1.0 and (tmp_path / "h.mcap").stat().st_size > 0
+    finally:
+        kids.terminate(list(kids.procs), grace=5.0)
+        kids.close()

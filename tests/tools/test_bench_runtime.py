@@ -1,0 +1,52 @@
+"""``format_runtime`` on a hand-made result (pure: no fleet is run)."""
+
+from __future__ import annotations
+
+from tools.bench import RUNTIME_TARGETS, format_runtime, runtime_verdicts
+
+
+def _row(agents: int, env: str, **kw) -> dict:
+    row = {"agents": agents, "env": env, "ok": True, "end_reason": "all arrived", "error": None, "sim_s": 60.0,
+           "wall_s": 30.0, "steady_wall_s": 24.0, "wall_per_sim": 0.5, "steady_wall_per_sim": 0.4,
+           "tick_p50_ms": 1.25, "tick_p99_ms": 14.5, "live_after_s": 6.3, "rss_mb_median": 70.2,
+           "rss_mb_max": 75.9, "pss_mb_median": 40.1, "pss_mb_max": 44.4, "success_rate": 1.0, "collided": 0,
+           "deadlocked": 0}
+    row.update(kw)
+    return row
+
+
+def _result() -> dict:
+    return {"mode": "lockstep", "cpus": 2, "bench_wall_s": 1234.0, "targets": dict(RUNTIME_TARGETS),
+            "rows": [_row(10, "env1"),
+                     _row(60, "env1", sim_s=120.0, wall_s=150.0, steady_wall_s=132.0, wall_per_sim=1.25,
+                          steady_wall_per_sim=1.1, rss_mb_max=91.5, collided=2, deadlocked=1,
+                          success_rate=0.95),
+                     _row(200, "warehouse", ok=False, end_reason="interrupted", error="aborted: memory",
+                          sim_s=None, wall_s=None, steady_wall_s=None, wall_per_sim=None,
+                          steady_wall_per_sim=None, tick_p50_ms=None, tick_p99_ms=None)]}
+
+
+def test_format_runtime_shows_the_figures() -> None:
+    text = format_runtime(_result())
+    assert "lockstep" in text and "2 CPUs" in text and "1234 s" in text
+    lines = text.splitlines()
+    row10 = next(line for line in lines if line.split()[:2] == ["10", "env1"])
+    for figure in ("60.0", "30.0", "0.50", "0.40", "1.25", "14.50", "6.3", "70.2/75.9", "40.1/44.4", "1.00",
+                   "all arrived"):
+        assert figure in row10
+    row60 = next(line for line in lines if line.split()[:2] == ["60", "env1"])
+    for figure in ("120.0", "150.0", "1.25", "1.10", "70.2/91.5", "0.95"):
+        assert figure in row60
+    assert row60.split()[-5:-2] == ["0.95", "2", "1"]  # success, collided, deadlocked
+    row200 = next(line for line in lines if line.split()[:2] == ["200", "warehouse"])
+    assert "FAILED: aborted: memory" in row200 and " - " in row200
+
+
+def test_format_runtime_targets() -> None:
+    text = format_runtime(_result())
+    assert "MISS 60 agents lockstep at least as fast as real time: steady wall/sim 1.10 (total 1.25)" in text
+    assert "MISS 200 agents complete a run: aborted: memory" in text
+    assert "MISS <= 80 MB resident per agent process: max RSS 91.5 MB (at 60 agents)" in text
+    verdicts = runtime_verdicts({"rows": [_row(10, "env1")], "targets": dict(RUNTIME_TARGETS)})
+    assert [met for _, met, _ in verdicts] == [None, None, True]
+    assert "--  60 agents" in format_runtime({"rows": [_row(10, "env1")], "mode": "lockstep"})
