@@ -161,12 +161,6 @@ class Lattice:
         return int(prims[hit[np.argmin(costs[hit])]])
 
     @cached_property
-    def reverse_rows(self) -> np.ndarray:
-        """The row (target state) of every reverse edge; derived once and shared by every planner of this
-        lattice, for masking edges around temporary obstacles."""
-        return np.repeat(np.arange(self.n_states, dtype=np.int64), np.diff(self.rev_indptr))
-
-    @cached_property
     def reverse_graph(self) -> csr_matrix:
         """Reverse adjacency as a scipy CSR matrix (row = target state): Dijkstra on it gives cost-to-go."""
         n = self.n_states

@@ -144,13 +144,15 @@ class Planner:
     def _masked_reverse(self, blocked: tuple) -> csr_matrix:
         lat = self.lattice
         mask = self.blocked_states(blocked)
-        rows = lat.reverse_rows
-        keep = ~(mask[rows] | mask[lat.rev_indices])
-        indptr = np.zeros(lat.n_states + 1, np.int64)
-        np.cumsum(np.bincount(rows[keep], minlength=lat.n_states), out=indptr[1:])
+        rev_indptr = np.asarray(lat.rev_indptr)
+        # an edge goes when its target (the row) or its source is blocked; temporaries only (robot processes
+        # keep no per-edge arrays of their own)
+        keep = ~(np.repeat(mask, np.diff(rev_indptr)) | mask[lat.rev_indices])
+        kept_before = np.zeros(keep.size + 1, np.int32)
+        np.cumsum(keep, dtype=np.int32, out=kept_before[1:])
         n = lat.n_states
-        return csr_matrix((np.asarray(lat.rev_cost)[keep], np.asarray(lat.rev_indices)[keep], indptr.astype(np.int32)),
-                          shape=(n, n))
+        return csr_matrix((np.asarray(lat.rev_cost)[keep], np.asarray(lat.rev_indices)[keep],
+                           kept_before[rev_indptr]), shape=(n, n))
 
     # ---------------------------------------------------------------- successors
     def successor_costs(self, s: int, ctg: CostToGo) -> tuple[np.ndarray, np.ndarray]:

@@ -73,10 +73,14 @@ def default_run_id(sc: Scenario) -> str:
 
 
 def child_env() -> dict[str, str]:
-    """The children's environment: one BLAS thread each (N processes on few cores; also less memory)."""
+    """The children's environment: one BLAS thread each (N processes on few cores; also less memory), and a
+    fixed glibc mmap threshold so that the planner's large temporaries go back to the OS when freed (the
+    dynamic threshold would keep them in the heap of every robot process)."""
     env = dict(os.environ)
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
+    env.setdefault("MALLOC_MMAP_THRESHOLD_", "131072")
+    env.setdefault("MALLOC_ARENA_MAX", "2")
     return env
 
 

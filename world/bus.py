@@ -38,6 +38,8 @@ def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # no shared-memory transport: it maps a 16 MB segment into every process, and our messages are small
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if listen is not None:
         conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(listen)]))
     if connect is not None:
