@@ -33,9 +33,8 @@ from world.errors import PlanningError
 from world.geometry import ClearanceGrid
 from world.messages import (ARRIVED, DRIVING, STOPPED, WAITING, Beacon, Command, ReservationReply, ReservationRequest,
                             RobotState)
-from world.scenario import AgentSpec, Scenario
+from world.scenario import VARIANTS, AgentSpec, Scenario
 
-VARIANTS = ("independent", "bvc", "congestion", "full")
 
 
 @dataclass(frozen=True)
@@ -53,7 +52,9 @@ class AgentConfig:
     corridor: CorridorParams = field(default_factory=CorridorParams)
     control: ControllerParams = field(default_factory=ControllerParams)
     beacon_timeout: float = 2.0  # forget a neighbour not heard from for this long (s)
-    lag_aware: bool = True  # inflate each neighbour's buffer by v_max x (age of its beacon); else by one tick
+    # inflate each neighbour's buffer by how far it can have moved since its beacon, else by one tick; variant
+    # "bvc" is the plain method (never lag-aware), "bvc-lag" the same with it
+    lag_aware: bool = True
     replan_deviation: float = 0.6  # re-extract the path when the robot is this far from it (m)
     candidate_steps: int = 14  # lattice steps of each candidate path scored by the congestion metric
     # Deadlock resolution. A robot that has not advanced along its path for ``stuck_time`` (while not holding
@@ -301,7 +302,8 @@ class AgentCore:
 
         cell: HalfPlanes | None = None
         if cfg.variant != "independent" and len(nb):
-            lag = np.maximum(age, cfg.dt) if cfg.lag_aware else np.full(len(nb), cfg.dt)
+            lag_aware = cfg.lag_aware and cfg.variant != "bvc"
+            lag = np.maximum(age, cfg.dt) if lag_aware else np.full(len(nb), cfg.dt)
             # how far each neighbour can have moved since its beacon: its speed then, accelerating at a_max,
             # never above v_max
             reach = np.minimum(cfg.limits.v_max, who[:, 2] + cfg.limits.a_max * lag) * lag

@@ -150,7 +150,8 @@ def _stats(values: dict) -> tuple[float | None, float | None]:
 def _runtime_row(count: int, sc, fr, bench_wall: float) -> dict:
     """One count's figures from a FleetRun."""
     s = fr.summary
-    wall, sim, world_live = s.get("wall_time"), s.get("sim_time"), s.get("live_after")
+    wall, sim = s.get("wall_time"), s.get("sim_time")
+    world_live = s.get("world_ready_after", s.get("live_after"))  # world s until every process was live
     steady = wall - world_live if wall is not None and world_live is not None else None
     ratio = lambda w: (w / sim) if w is not None and sim else None  # noqa: E731
     rss_med, rss_max = _stats(fr.agent_rss_mb)

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from world.errors import VoronavError
 
+VARIANT_CHOICES = ("independent", "bvc", "bvc-lag", "congestion", "full", "orca")  # world.scenario.VARIANTS
+
 
 def _positive_int(text: str) -> int:
     try:
@@ -365,8 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", default="env1", help="built-in name or TOML path (default env1)")
     p.add_argument("--agents", type=_positive_int, help="agent count (generator-based agents only)")
     p.add_argument("--spacing", type=_positive_float, help="vertical spacing of the rows, m (generator only)")
-    p.add_argument("--variant", choices=("independent", "bvc", "congestion", "full"),
-                   help="method or ablation (default: the scenario's, normally full)")
+    p.add_argument("--variant", choices=VARIANT_CHOICES,
+                   help="method, ablation or baseline (default: the scenario's, normally full)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep (default, deterministic) or paced by the wall clock")
@@ -385,7 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", help="built-in name or TOML path (or --resolved)")
     p.add_argument("--agents", type=_positive_int)
     p.add_argument("--spacing", type=_positive_float)
-    p.add_argument("--variant", choices=("independent", "bvc", "congestion", "full"))
+    p.add_argument("--variant", choices=VARIANT_CHOICES)
     p.add_argument("--seed", type=int)
     p.add_argument("--resolved", metavar="FILE", help="a resolved scenario as JSON (what voronav run writes)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")

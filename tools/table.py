@@ -10,6 +10,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 from world.errors import VoronavError
+from world.scenario import VARIANTS
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ PAPER_TABLE_I = (
 def table_rows(results: dict[tuple[str, float, int, str], dict]) -> list[dict]:
     """The JSON rows: one per (row of Table I, variant) with our metrics and the paper's figures beside them."""
     rows = []
-    variants = sorted({k[3] for k in results}, key=lambda v: ("independent", "bvc", "congestion", "full").index(v))
+    variants = sorted({k[3] for k in results}, key=VARIANTS.index)
     for pr in PAPER_TABLE_I:
         for variant in variants:
             m = results.get((pr.env, pr.spacing, pr.agents, variant))
@@ -140,9 +141,9 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
     from tqdm import tqdm
 
     chosen = [v.strip() for v in variants.split(",") if v.strip()]
-    bad = [v for v in chosen if v not in ("independent", "bvc", "congestion", "full")]
+    bad = [v for v in chosen if v not in VARIANTS]
     if bad or not chosen:
-        raise VoronavError(f"--variants: unknown {bad or variants!r}; known: independent, bvc, congestion, full")
+        raise VoronavError(f"--variants: unknown {bad or variants!r}; known: {', '.join(VARIANTS)}")
     work = [(r.env, r.spacing, r.agents, v) for r in _parse_rows(only) for v in chosen]
     work.sort(key=lambda w: -w[2])  # the longest runs first keeps both workers busy to the end
     results: dict[tuple[str, float, int, str], dict] = {}

@@ -40,7 +40,7 @@ TOML layout. Only ``[map]`` and ``[agents]`` are required; every other key is op
     k_g = 2.0
     k_n = 1.0
     replan_period = 0.5       # s
-    variant = "full"          # "independent" | "bvc" | "congestion" | "full"
+    variant = "full"          # "independent" | "bvc" | "bvc-lag" | "congestion" | "full" | "orca"
 
     [channel.beacons]         # robot-to-robot state beacons
     delay_ms = 0.0            # >= 0
@@ -83,7 +83,11 @@ from shapely.geometry import Polygon
 from world.errors import ScenarioError
 from world.geometry import WorldMap, polygon_from_coords
 
-VARIANTS: tuple[str, ...] = ("independent", "bvc", "congestion", "full")
+# independent: each robot follows its own lattice path, no avoidance; bvc: + Buffered Voronoi Cells with a
+# one-tick buffer (the plain method); bvc-lag: + the lag-aware buffer (how far a neighbour can have moved since
+# its beacon); congestion: + congestion replanning; full: + corridor reservation (the paper's method; congestion
+# and full use the lag-aware buffer); orca: lattice paths followed with ORCA (RVO2) instead of BVC.
+VARIANTS: tuple[str, ...] = ("independent", "bvc", "bvc-lag", "congestion", "full", "orca")
 AGENT_SOURCES: tuple[str, ...] = ("generator", "list", "scen")
 GENERATORS: tuple[str, ...] = ("rows",)
 DEFAULT_CELL_SIZE = 1.0
