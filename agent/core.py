@@ -27,6 +27,8 @@ from agent.congestion import CongestionParams, Neighbours, choose, congestion_te
 from agent.control import ControllerParams, UnicycleLimits, track
 from agent.corridor_client import CorridorClient, CorridorParams
 from agent.lattice import Lattice
+from agent.orca import (ORCAObstacles, ORCAParams, map_obstacles, orca_velocity, preferred_velocity,
+                        unicycle_from_velocity)
 from agent.planner import CostToGo, Path, Planner
 from world.corridors import Corridor
 from world.errors import PlanningError
@@ -140,6 +142,7 @@ class AgentCore:
         self._wait_index: int | None = None  # path sample where the robot started waiting for a corridor
         self.detours = 0
         self.yields = 0
+        self._orca: ORCAObstacles | None = None  # variant orca: the map's obstacles in RVO2, built on first use
 
     # ------------------------------------------------------------------ paths
     def _set_path(self, path: Path) -> None:
@@ -269,7 +272,7 @@ class AgentCore:
         if self._update_progress(pose[:2]) > cfg.replan_deviation:
             self._plan_from(pose)
         nb, age, who = self._neighbour_arrays(t, pose[:2])
-        if cfg.variant != "independent" and self._plan_around_parked(pose, nb, who):
+        if cfg.variant not in ("independent", "orca") and self._plan_around_parked(pose, nb, who):
             self._recompute_field(pose, t)
         if self._yield is not None and t >= self._yield[1]:
             self._yield = None
@@ -301,7 +304,7 @@ class AgentCore:
             stop_index = self._mouth_queue(pose, nb, who, stop_index)
 
         cell: HalfPlanes | None = None
-        if cfg.variant != "independent" and len(nb):
+        if cfg.variant not in ("independent", "orca") and len(nb):
             lag_aware = cfg.lag_aware and cfg.variant != "bvc"
             lag = np.maximum(age, cfg.dt) if lag_aware else np.full(len(nb), cfg.dt)
             # how far each neighbour can have moved since its beacon: its speed then, accelerating at a_max,
@@ -312,14 +315,33 @@ class AgentCore:
 
         self.last_cell = cell
         target = self._target(pose, cell, stop_index)
-        target = self._resolve_deadlock(t, pose, cell, nb, who, stop_index, target)
-        if self._retreat is not None:
-            target = self._retreat
-        v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
+        if cfg.variant == "orca":
+            v, w = self._orca_command(pose, st, target, nb, age)
+        else:
+            target = self._resolve_deadlock(t, pose, cell, nb, who, stop_index, target)
+            if self._retreat is not None:
+                target = self._retreat
+            v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
         telemetry = {"path_id": self.path_id, "progress": self.progress, "neighbours": len(nb),
                      "waiting": self.waiting, "stop_index": stop_index, "target": (float(target[0]),
                                                                                      float(target[1]))}
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
+
+    def _orca_command(self, pose: np.ndarray, st: RobotState, target: np.ndarray, nb: Neighbours,
+                      age: np.ndarray) -> tuple[float, float]:
+        """Variant orca (see agent.orca): the ORCA velocity towards the path's target against the neighbours
+        heard (positions extrapolated by their beacons' age) and the map, as a unicycle command."""
+        cfg = self.cfg
+        params = ORCAParams(neighbor_dist=cfg.sensing_radius)
+        if self._orca is None:
+            self._orca = ORCAObstacles(map_obstacles(self.lattice.world, params.wall_thickness), cfg.dt)
+        lim = cfg.limits
+        pref = preferred_velocity(pose[:2], target, self.goal, lim.v_max, params)
+        vel_now = (st.v * math.cos(st.theta), st.v * math.sin(st.theta))
+        nb_p = nb.p + nb.v * age[:, None] if len(nb) else nb.p
+        vel = orca_velocity(pose[:2], vel_now, cfg.robot_radius, pref, nb_p, nb.v, nb.r, self._orca, lim.v_max,
+                            cfg.dt, params)
+        return unicycle_from_velocity(pose, st.v, st.omega, vel, lim, cfg.dt, params, self._clearance)
 
     def remaining(self, x: float, y: float, theta: float) -> float:
         """Cost-to-go (s) from a pose on the unblocked goal field: what a stall detector watches; -1 off the

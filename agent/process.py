@@ -21,11 +21,11 @@ import zenoh
 
 from agent.core import AgentConfig, AgentCore
 from agent.navigation import scenario_lattice
-from agent.stepper import AgentStepper, beacons_for
+from agent.stepper import AgentStepper
 from world.bus import BusError, Inbox, get_json, open_session
 from world.corridors import detect_corridors
 from world.keys import Keys, cells_in_disk
-from world.messages import CellBatch, Tick, encode
+from world.messages import Beacon, MessageError, Tick, decode_cell_batch_for, encode
 from world.scenario import scenario_from_dict
 
 BATCH_WAIT = 10.0  # lockstep: longest wait for a tick's cell batches before answering without them (s)
@@ -60,11 +60,12 @@ class AgentShell:
         corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
         clearance = sc.world.rasterize(0.05)
         core = AgentCore(spec, AgentConfig.from_scenario(sc), lattice, corridors, clearance)
-        self.stepper = AgentStepper(core, telemetry=bool(info.get("telemetry", True)))
+        self.stepper = AgentStepper(core, telemetry=bool(info.get("telemetry", True)),
+                                    bvc_every=int(info.get("bvc_every", 5)))
         _trim_heap()
         self.inbox = Inbox()
         self.ticks: queue.Queue[Tick] = queue.Queue()
-        self.batches: dict[int, dict[tuple[int, int], CellBatch]] = {}
+        self.batches: dict[int, dict[tuple[int, int], list[Beacon]]] = {}  # tick -> cell -> my beacons
         self.cond = threading.Condition()
         self.cell_subs: dict[tuple[int, int], object] = {}
         self.missed_cells = 0
@@ -95,11 +96,13 @@ class AgentShell:
         self.ticks.put(tick)
 
     def _on_cell(self, sample) -> None:
-        batch = self.inbox.decode(sample, CellBatch, where="cell")
-        if batch is None:
+        try:
+            tick, cx, cy, mine = decode_cell_batch_for(bytes(sample.payload), self.robot)
+        except MessageError:
+            self.inbox.drop("cell")
             return
         with self.cond:
-            self.batches.setdefault(batch.tick, {})[(batch.cx, batch.cy)] = batch
+            self.batches.setdefault(tick, {})[(cx, cy)] = mine
             self.cond.notify_all()
 
     # ------------------------------------------------------------------ subscriptions
@@ -131,7 +134,7 @@ class AgentShell:
             return tick
         return None
 
-    def _batches_for(self, tick: Tick) -> list[CellBatch]:
+    def _beacons_for(self, tick: Tick) -> list[Beacon]:
         needed = [tuple(c) for c in tick.cells]
         missing = [c for c in needed if c not in self.cell_subs]
         if missing:  # beacons from cells outside my subscriptions: this tick's are gone, subscribe for later
@@ -149,9 +152,10 @@ class AgentShell:
                     self.missed_cells += sum(1 for c in needed if c not in have)
                     break
                 self.cond.wait(left)
-            got = [have[c] for c in needed if c in have]
+            got = [b for c in needed if c in have for b in have[c]]
             for k in [k for k in self.batches if k <= tick.tick]:
                 del self.batches[k]
+        got.sort(key=lambda b: (b.robot, b.seq))  # the order the in-process runner hands the core
         return got
 
     def run(self) -> int:
@@ -160,7 +164,7 @@ class AgentShell:
             tick = self._next_tick()
             if tick is None:
                 break
-            beacons = beacons_for(self.robot, self._batches_for(tick))
+            beacons = self._beacons_for(tick)
             reply = self.stepper.step(tick, beacons)
             # subscriptions first, then the reply on the same link: the router has the new cells before the
             # world, answered, publishes the next tick's batches

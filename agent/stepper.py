@@ -21,9 +21,10 @@ MAX_PATH_POINTS = 400  # a chosen path is sent decimated to at most this many po
 class AgentStepper:
     """Steps one AgentCore from ticks; remembers which path it last reported."""
 
-    def __init__(self, core: AgentCore, *, telemetry: bool = True) -> None:
+    def __init__(self, core: AgentCore, *, telemetry: bool = True, bvc_every: int = 5) -> None:
         self.core = core
         self.telemetry = telemetry
+        self.bvc_every = max(1, int(bvc_every))  # the cell polygon is for drawing: every few ticks is enough
         self._sent_path_id = -1
 
     def step(self, tick: Tick, beacons: list[Beacon]) -> StepReply:
@@ -45,7 +46,7 @@ class AgentStepper:
                 xs, ys = core.path.x[::step], core.path.y[::step]
                 path = [[round(float(x), 3), round(float(y), 3)] for x, y in zip(xs, ys)]
             cell = core.last_cell
-            if cell is not None and len(cell):
+            if cell is not None and len(cell) and tick.tick % self.bvc_every == 0:
                 r = core.cfg.sensing_radius
                 box = (st.x - r, st.y - r, st.x + r, st.y + r)
                 poly = cell_polygon(cell, box)
@@ -57,11 +58,5 @@ class AgentStepper:
         return StepReply(robot=core.id, tick=tick.tick, t=tick.t, v=float(cmd.v), omega=float(cmd.omega),
                          beacon=action.beacon, requests=list(action.requests), remaining=float(remaining),
                          tick_ms=float(tick_ms), replans=int(core.replans), status=int(status),
+                         neighbours=int(action.telemetry.get("neighbours", 0)),
                          path_id=int(core.path_id), path=path, bvc=bvc, costs=costs)
-
-
-def beacons_for(robot: int, batches) -> list[Beacon]:
-    """The beacons addressed to ``robot`` in a tick's cell batches, in the order the core expects them."""
-    out = [b for batch in batches for b, rec in zip(batch.beacons, batch.recipients) if robot in rec]
-    out.sort(key=lambda b: (b.robot, b.seq))
-    return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -300,6 +301,75 @@ def cmd_reservation(args: argparse.Namespace) -> int:
     return serve(args.run, args.connect, stop=stop, timeout=args.timeout, log=lambda m: print(m, flush=True))
 
 
+def _csv_list(conv, name: str):
+    def parse(text: str):
+        try:
+            vals = [conv(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected comma-separated values, got {text!r}") from None
+        if not vals:
+            raise argparse.ArgumentTypeError(f"{name}: no values in {text!r}")
+        return vals
+    return parse
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from tools.sweep import expand_grid, format_summary, run_sweep, write_summary
+
+    points = expand_grid(envs=args.env, agents=args.agents, spacings=args.spacing, variants=args.variants,
+                         delays=args.delay, beacon_delays=args.beacon_delay, resv_delays=args.resv_delay,
+                         jitters=args.jitter, losses=args.loss, seeds=args.seeds)
+    out = Path(args.output)
+    t0 = __import__("time").perf_counter()
+    rows, made = run_sweep(points, out, jobs=args.jobs, processes=args.processes, record=not args.no_mcap,
+                           progress=not args.quiet)
+    wall = __import__("time").perf_counter() - t0
+    wanted = {p.run_id for p in points}
+    rows = [r for r in rows if r["run_id"] in wanted]
+    summary = write_summary(rows, out.with_name(out.stem + "-summary.csv"))
+    print(format_summary(rows))
+    print(f"{len(points)} runs in the grid, {made} made now ({len(points) - made} already in {out}); "
+          f"{wall:.0f} s\nwrote {out}\nwrote {summary}")
+    if args.json:
+        print(json.dumps({"csv": str(out), "summary": str(summary), "runs": len(points), "made": made,
+                          "wall_s": wall}))
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    src = Path(args.source)
+    if src.suffix == ".csv":
+        from tools.plots import sweep_figures
+
+        prefix = Path(args.output) if args.output else src.with_suffix("")
+        for path in sweep_figures(src, prefix):
+            print(f"wrote {path}")
+        return 0
+    if src.suffix == ".mcap":
+        from tools.plots import run_figure
+
+        out = run_figure(src, Path(args.output) if args.output else src.with_suffix(".png"))
+        print(f"wrote {out}")
+        return 0
+    raise VoronavError(f"{src}: expected a sweep .csv or a run .mcap")
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    from tools.animate import animate_run
+    from tqdm import tqdm
+
+    bar = tqdm(unit="frame", disable=args.quiet, file=sys.stderr, desc="animate")
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    out = animate_run(args.mcap, args.output, every=args.every, fps=args.fps, progress=progress)
+    bar.close()
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_router(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -320,9 +390,17 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from tools.runfile import load_run, recompute_metrics
+    from tools.runfile import load_run, recompute_metrics, table
 
     run = load_run(args.mcap)
+    if args.csv:
+        import csv
+
+        rows = table(run, args.csv)
+        writer = csv.DictWriter(sys.stdout, fieldnames=list(rows[0]) if rows else ["empty"])
+        writer.writeheader()
+        writer.writerows(rows)
+        return 0
     m = recompute_metrics(run).to_dict()
     m["variant"] = run.config.get("variant")
     m["mcap"] = str(args.mcap)
@@ -411,13 +489,51 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(p)
     p.set_defaults(func=cmd_reservation)
 
+    p = sub.add_parser("sweep", help="runs over a grid of lag, loss, fleet and method; CSV and a summary")
+    p.add_argument("--env", type=_csv_list(str, "--env"), default=["env1"], help="environments (default env1)")
+    p.add_argument("--agents", type=_csv_list(int, "--agents"), default=[],
+                   help="agent counts (default: the scenario's, 20 for env1/env2)")
+    p.add_argument("--spacing", type=_csv_list(float, "--spacing"), default=[],
+                   help="row spacings, m (default: the scenario's, 4 for env1/env2)")
+    p.add_argument("--variants", type=_csv_list(str, "--variants"),
+                   default=["independent", "bvc", "bvc-lag", "congestion", "full", "orca"],
+                   help="variants (default all)")
+    p.add_argument("--delay", type=_csv_list(float, "--delay"), help="delays of both channels, ms")
+    p.add_argument("--beacon-delay", type=_csv_list(float, "--beacon-delay"), help="beacon delays, ms")
+    p.add_argument("--resv-delay", type=_csv_list(float, "--resv-delay"), help="reservation delays, ms")
+    p.add_argument("--jitter", type=_csv_list(float, "--jitter"), default=[0.0], help="jitters, ms")
+    p.add_argument("--loss", type=_csv_list(float, "--loss"), default=[0.0], help="loss probabilities")
+    p.add_argument("--seeds", type=_csv_list(int, "--seeds"), default=[0, 1, 2], help="seeds (default 0,1,2)")
+    p.add_argument("--jobs", type=_positive_int, help="runs at a time (default: every core; 1 with --processes)")
+    p.add_argument("--processes", action="store_true", help="run each as a fleet of processes over Zenoh")
+    p.add_argument("--no-mcap", action="store_true", help="do not record the runs")
+    p.add_argument("-o", "--output", default="runs/sweep.csv", help="the CSV (appended; resumes)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("plot", help="PNGs from a sweep CSV, or the paths of a recorded run")
+    p.add_argument("source", help="a sweep .csv or a run .mcap")
+    p.add_argument("-o", "--output", help="PNG (for a run) or file prefix (for a sweep)")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("animate", help="robots, cells and corridor reservations over time, from a recording")
+    p.add_argument("mcap", help="the run's .mcap file")
+    p.add_argument("-o", "--output", required=True, help="a .gif (or .mp4 with ffmpeg)")
+    p.add_argument("--every", type=_positive_float, default=0.5, help="sim seconds per frame (default 0.5)")
+    p.add_argument("--fps", type=_positive_int, default=10)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_animate)
+
     p = sub.add_parser("router", help="a Zenoh router for runs spread over several machines")
     p.add_argument("--listen", default="tcp/0.0.0.0:7447", metavar="ENDPOINT",
                    help="where to listen (default tcp/0.0.0.0:7447)")
     p.set_defaults(func=cmd_router)
 
-    p = sub.add_parser("report", help="recompute a run's metrics from its MCAP file")
+    p = sub.add_parser("report", help="recompute a run's metrics from its MCAP file, or print its tables")
     p.add_argument("mcap", help="the run's .mcap file")
+    p.add_argument("--csv", choices=("poses", "events", "bookings", "deliveries", "steps", "paths"),
+                   help="print this table as CSV instead (poses: every robot each tick; paths: metres per robot)")
     p.add_argument("--json", action="store_true", help="also print the metrics as one JSON object on the last line")
     p.set_defaults(func=cmd_report)
 
@@ -459,7 +575,17 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``voronav`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    profile_dir = os.environ.get("VORONAV_PROFILE")  # a folder: write a cProfile of this process there
     try:
+        if profile_dir:
+            import cProfile
+
+            prof = cProfile.Profile()
+            try:
+                return int(prof.runcall(args.func, args) or 0)
+            finally:
+                Path(profile_dir).mkdir(parents=True, exist_ok=True)
+                prof.dump_stats(str(Path(profile_dir) / f"{args.command}-{os.getpid()}.prof"))
         return int(args.func(args) or 0)
     except VoronavError as exc:
         print(f"voronav: error: {exc}", file=sys.stderr)

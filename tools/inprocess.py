@@ -24,6 +24,7 @@ from world.corridors import detect_corridors
 from world.fleet import FleetSim, Sink
 from world.messages import RequestBatch, StepReply, Tick
 from world.metrics import RunMetrics
+from world.recording import scene_every
 from world.scenario import Scenario
 from world.sim import Event
 
@@ -57,8 +58,9 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     corridors = detect_corridors(scenario.world, scenario.robot.radius, margin=scenario.planner.margin)
     clearance = scenario.world.rasterize(0.05)
     fleet = FleetSim(scenario, stall_window=stall_window, stop_when_stalled=stop_when_stalled, sink=sink)
+    every = scene_every(scenario.dt)
     steppers = {int(a.id): AgentStepper(AgentCore(a, cfg, lattice, corridors, clearance),
-                                        telemetry=sink is not None) for a in scenario.agents}
+                                        telemetry=sink is not None, bvc_every=every) for a in scenario.agents}
     table = ReservationTable([c.id for c in corridors])
     times = [0.0]
     poses = [fleet.state.poses]

@@ -110,3 +110,79 @@ def run_figure(mcap: Path | str, out: Path | str) -> Path:
              f"collided {int(collided.sum())}")
     return trajectory_figure(sc.world, corridors, run.poses, sc.robot.radius, title, Path(out),
                              collided=collided, arrived=arrived)
+
+
+SWEEP_PANELS = (("success_rate", "success rate"), ("collided_fraction", "collided fraction"),
+                ("deadlocked_fraction", "deadlocked fraction"))
+
+
+def _sweep_axis_figure(rows: list[dict], x: str, xlabel: str, fixed: dict, title: str, out: Path) -> Path:
+    """Three panels (SR, collided, deadlocked) against ``x``; one line per variant: the mean over seeds, and a
+    band from the lowest to the highest seed."""
+    import numpy as np
+
+    variants = sorted({r["variant"] for r in rows}, key=lambda v: (v != "full", v))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
+    cmap = plt.get_cmap("tab10")
+    for col, (metric, label) in enumerate(SWEEP_PANELS):
+        ax = axes[col]
+        for i, var in enumerate(variants):
+            sel = [r for r in rows if r["variant"] == var and all(r[k] == v for k, v in fixed.items())]
+            xs = sorted({float(r[x]) for r in sel})
+            if not xs:
+                continue
+            vals = [[float(r[metric]) for r in sel if float(r[x]) == xv and r[metric] is not None] for xv in xs]
+            mean = np.array([np.mean(v) if v else np.nan for v in vals])
+            lo = np.array([np.min(v) if v else np.nan for v in vals])
+            hi = np.array([np.max(v) if v else np.nan for v in vals])
+            ax.plot(xs, mean, marker="o", color=cmap(i % 10), label=var, linewidth=1.6)
+            ax.fill_between(xs, lo, hi, color=cmap(i % 10), alpha=0.15, linewidth=0)
+        ax.set_xlabel(xlabel)
+        ax.set_title(label)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def sweep_figures(csv_path: Path | str, out_prefix: Path | str) -> list[Path]:
+    """PNGs from a sweep's CSV: SR, collided and deadlocked fractions against delay (one figure per loss value)
+    and against loss (one per delay value), one line per variant, the band spanning the seeds."""
+    from tools.sweep import read_rows
+    from world.errors import VoronavError
+
+    rows = read_rows(Path(csv_path))
+    if not rows:
+        raise VoronavError(f"{csv_path}: no runs in this sweep CSV")
+    prefix = Path(out_prefix)
+    for r in rows:
+        r["delay"] = max(float(r["beacon_delay_ms"]), float(r["resv_delay_ms"]))
+    others = ("env", "agents", "spacing", "jitter_ms")
+    written = []
+    for key in sorted({tuple(r[k] for k in others) for r in rows}):
+        base = dict(zip(others, key))
+        sub = [r for r in rows if all(r[k] == v for k, v in base.items())]
+        env = Path(str(base["env"])).stem
+        n = base["agents"] or sub[0].get("agents_run") or "-"
+        sp = "-" if base["spacing"] is None else f"{base['spacing']:g}"
+        what = f"{env}, {n} agents, spacing {sp} m, jitter {base['jitter_ms']:g} ms"
+        tag = f"{env}-n{n}-s{sp}-j{base['jitter_ms']:g}"
+        if len({r["delay"] for r in sub}) > 1:
+            for loss in sorted({r["loss"] for r in sub}):
+                out = prefix.parent / f"{prefix.name}-{tag}-delay-loss{loss:g}.png"
+                written.append(_sweep_axis_figure(sub, "delay", "delay (ms, both channels)", {"loss": loss},
+                                                  f"{what}, loss {loss:g}", out))
+        if len({r["loss"] for r in sub}) > 1:
+            for delay in sorted({r["delay"] for r in sub}):
+                out = prefix.parent / f"{prefix.name}-{tag}-loss-delay{delay:g}.png"
+                written.append(_sweep_axis_figure(sub, "loss", "loss probability (both channels)",
+                                                  {"delay": delay}, f"{what}, delay {delay:g} ms", out))
+    if not written:
+        raise VoronavError(f"{csv_path}: delay and loss each take a single value: nothing to plot against")
+    return written

@@ -74,6 +74,42 @@ class RunData:
         return WorldState(ids=self.ids.copy(), t=float(self.times[row]),
                           touching=frozenset((int(a), int(b)) for a, b in self.touching[row]), **arrays)
 
+    def pose_rows(self) -> list[dict]:
+        """One row per robot per recorded time: t, robot, x, y, theta, v, omega, odometer and flags."""
+        st = self.states
+        out = []
+        for k, t in enumerate(self.times):
+            for i, rid in enumerate(self.ids):
+                out.append({"t": float(t), "robot": int(rid), "x": float(st["x"][k, i]), "y": float(st["y"][k, i]),
+                            "theta": float(st["theta"][k, i]), "v": float(st["v"][k, i]),
+                            "omega": float(st["omega"][k, i]), "odometer": float(st["odometer"][k, i]),
+                            "arrived": bool(st["arrived"][k, i]), "collided": bool(st["collided"][k, i]),
+                            "alive": bool(st["alive"][k, i])})
+        return out
+
+    def bookings(self) -> list[dict]:
+        """One row per reservation request the service answered: when, who, what, and the answer."""
+        out = []
+        for req_rec, rep_rec in zip(self.requests, self.replies):
+            for req, rep in zip(req_rec["requests"], rep_rec["replies"]):
+                out.append({"t": rep_rec["t"], "sent": req["t"], "delay": rep_rec["t"] - req["t"],
+                            "robot": req["robot"], "op": req["op"], "corridor": req["corridor"],
+                            "direction": req["direction"], "start": req["start"], "end": req["end"],
+                            "status": rep["status"], "holder": rep["holder"], "until": rep["until"],
+                            "reason": rep["reason"]})
+        return out
+
+    def event_rows(self) -> list[dict]:
+        """One row per event: t, kind, robot, other robot (-1), detail."""
+        return [{k: e[k] for k in ("t", "kind", "robot", "other", "detail")} for e in self.events]
+
+    def path_length_rows(self) -> list[dict]:
+        """One row per robot: metres driven, arrived, arrival time, collided."""
+        st = self.states
+        return [{"robot": int(r), "path_length": float(st["odometer"][-1, i]), "arrived": bool(st["arrived"][-1, i]),
+                 "arrival_time": float(st["arrival_time"][-1, i]), "collided": bool(st["collided"][-1, i])}
+                for i, r in enumerate(self.ids)]
+
     def deliveries(self) -> list[dict]:
         """One row per delivered beacon: sender, seq, sent at, delivered at, delay (s), receiver."""
         out = []
@@ -83,6 +119,26 @@ class RunData:
                     out.append({"sender": sender, "seq": seq, "sent": sent, "delivered": rec["t"],
                                 "delay": rec["t"] - sent, "receiver": r})
         return out
+
+
+TABLES = ("poses", "events", "bookings", "deliveries", "steps", "paths")
+
+
+def table(run: RunData, name: str) -> list[dict]:
+    """One of :data:`TABLES` as a list of flat dicts (what ``voronav report --csv NAME`` prints)."""
+    if name == "poses":
+        return run.pose_rows()
+    if name == "events":
+        return run.event_rows()
+    if name == "bookings":
+        return run.bookings()
+    if name == "deliveries":
+        return run.deliveries()
+    if name == "steps":
+        return [{k: v for k, v in s.items() if k != "costs"} for s in run.steps]
+    if name == "paths":
+        return run.path_length_rows()
+    raise RunFileError(f"unknown table {name!r}; known: {', '.join(TABLES)}")
 
 
 def load_run(path: str | Path) -> RunData:

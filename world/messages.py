@@ -138,7 +138,8 @@ class StepReply:
     through the channel model), and telemetry for the recording.
 
     ``remaining`` is its cost-to-go (s) on its unblocked goal field (-1 when unknown), which the world's stall
-    detector watches; ``path`` is its chosen path as [x, y] points, sent only when ``path_id`` changed;
+    detector watches; ``neighbours`` how many robots it currently knows of (heard recently, within its sensing
+    radius); ``path`` is its chosen path as [x, y] points, sent only when ``path_id`` changed;
     ``bvc`` its Buffered Voronoi Cell polygon ([] when it has none); ``costs`` the congestion costs of its last
     replanning; ``tick_ms`` its compute time for this tick.
     """
@@ -155,6 +156,7 @@ class StepReply:
     tick_ms: float
     replans: int
     status: int
+    neighbours: int
     path_id: int
     path: list[list[float]]
     bvc: list[list[float]]
@@ -221,13 +223,29 @@ _FIELD_TYPES = {cls: [(f.name, f.type) for f in fields(cls)] for cls in MESSAGE_
 _SCALARS = ("float", "int", "str")
 
 
-def _pack(value):
-    """Field values as plain msgpack-able lists; nested messages become their field lists (no header)."""
-    if hasattr(value, "TAG"):
-        return [_pack(getattr(value, name)) for name, _ in _FIELD_TYPES[type(value)]]
-    if isinstance(value, (list, tuple)):
-        return [_pack(v) for v in value]
-    return value
+def _nested(typ: str) -> int:
+    """0: plain msgpack value; 1: a message; 2: a list of messages."""
+    if typ in _BY_NAME:
+        return 1
+    if typ.startswith("list[") and typ[5:-1] in _BY_NAME:
+        return 2
+    return 0
+
+
+_PLAN = {cls: [(name, _nested(typ)) for name, typ in _FIELD_TYPES[cls]] for cls in MESSAGE_TYPES}
+
+
+def _pack(msg) -> list:
+    """A message's field values as a msgpack-able list; nested messages become their field lists (no header)."""
+    out = []
+    for name, nested in _PLAN[type(msg)]:
+        value = getattr(msg, name)
+        if nested == 1:
+            value = _pack(value)
+        elif nested == 2:
+            value = [_pack(v) for v in value]
+        out.append(value)
+    return out
 
 
 def encode(msg) -> bytes:
@@ -254,36 +272,100 @@ def decode(data: bytes, expected: type | None = None):
     return _build(cls, items[2:], tag)
 
 
-def _build(cls, values, where: str):
-    spec = _FIELD_TYPES[cls]
-    if not isinstance(values, list):
-        raise MessageError(f"{where}: expected a {cls.TAG} as a list, got {type(values).__name__}")
-    if len(values) != len(spec):
-        raise MessageError(f"{where}: expected {len(spec)} fields, got {len(values)}")
-    return cls(*[_check(where, name, typ, val) for (name, typ), val in zip(spec, values)])
+def decode_cell_batch_for(data: bytes, robot: int) -> tuple[int, int, int, list[Beacon]]:
+    """(tick, cx, cy, the beacons addressed to ``robot``) from a CellBatch's bytes, checking the envelope and
+    only the beacons it returns (the others are someone else's business); MessageError when malformed."""
+    try:
+        items = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types for garbage
+        raise MessageError(f"not msgpack: {exc}") from None
+    if type(items) is not list or len(items) != 8 or items[0] != PROTOCOL_VERSION or items[1] != CellBatch.TAG:
+        raise MessageError("not a cell batch of this protocol version")
+    tick, t, cx, cy, beacons, recipients = items[2:]
+    for name, val in (("tick", tick), ("cx", cx), ("cy", cy)):
+        _check_int(val, "cell", name)
+    _check_float(t, "cell", "t")
+    if type(beacons) is not list or type(recipients) is not list or len(beacons) != len(recipients):
+        raise MessageError("cell: beacons and recipients must be lists of the same length")
+    mine = []
+    for i, (b, rec) in enumerate(zip(beacons, recipients)):
+        if type(rec) is not list:
+            raise MessageError(f"cell.recipients[{i}]: expected a list, got {type(rec).__name__}")
+        if robot in rec:
+            mine.append(_build(Beacon, b, f"cell.beacons[{i}]"))
+    return tick, cx, cy, mine
 
 
-def _check(tag: str, name: str, typ: str, val):
-    if typ.startswith("list[") and typ.endswith("]"):
-        if not isinstance(val, list):
-            raise MessageError(f"{tag}.{name}: expected a list, got {type(val).__name__}")
-        inner = typ[5:-1]
-        return [_check(tag, f"{name}[{i}]", inner, v) for i, v in enumerate(val)]
-    if typ in _BY_NAME:
-        return _build(_BY_NAME[typ], val, f"{tag}.{name}")
-    if typ == "float":
-        if isinstance(val, bool) or not isinstance(val, (int, float)):
-            raise MessageError(f"{tag}.{name}: expected a number, got {type(val).__name__}")
+def _build(cls, values, where):
+    """A ``cls`` from its field list, every field checked; ``where`` names it in errors (str or a callable)."""
+    checkers = _CHECKERS[cls]
+    if type(values) is not list:
+        raise MessageError(f"{_where(where)}: expected a {cls.TAG} as a list, got {type(values).__name__}")
+    if len(values) != len(checkers):
+        raise MessageError(f"{_where(where)}: expected {len(checkers)} fields, got {len(values)}")
+    return cls(*[check(val, where, name) for (name, check), val in zip(checkers, values)])
+
+
+def _where(where) -> str:
+    return where() if callable(where) else where
+
+
+def _fail(where, name, what: str):
+    raise MessageError(f"{_where(where)}.{name}: {what}")
+
+
+def _check_float(val, where, name):
+    if type(val) is not float:
+        if type(val) is not int:
+            _fail(where, name, f"expected a number, got {type(val).__name__}")
         val = float(val)
-        if val != val or val in (float("inf"), float("-inf")):
-            raise MessageError(f"{tag}.{name}: not a finite number")
-        return val
+    if val - val != 0.0:  # nan or infinite
+        _fail(where, name, "not a finite number")
+    return val
+
+
+def _check_int(val, where, name):
+    if type(val) is not int:
+        _fail(where, name, f"expected an integer, got {type(val).__name__}")
+    return val
+
+
+def _check_str(val, where, name):
+    if type(val) is not str:
+        _fail(where, name, f"expected a string, got {type(val).__name__}")
+    return val
+
+
+def _make_checker(typ: str):
+    """A fast checker ``(value, where, name) -> value`` for a field type string."""
+    if typ == "float":
+        return _check_float
     if typ == "int":
-        if isinstance(val, bool) or not isinstance(val, int):
-            raise MessageError(f"{tag}.{name}: expected an integer, got {type(val).__name__}")
-        return val
+        return _check_int
     if typ == "str":
-        if not isinstance(val, str):
-            raise MessageError(f"{tag}.{name}: expected a string, got {type(val).__name__}")
-        return val
-    raise MessageError(f"{tag}.{name}: unsupported field type {typ}")  # pragma: no cover
+        return _check_str
+    if typ.startswith("list[") and typ.endswith("]"):
+        inner = _make_checker(typ[5:-1])
+
+        def check_list(val, where, name):
+            if type(val) is not list:
+                _fail(where, name, f"expected a list, got {type(val).__name__}")
+            try:
+                return [inner(v, where, name) for v in val]
+            except MessageError:  # again, slowly, to name the element
+                for i, v in enumerate(val):
+                    inner(v, where, f"{name}[{i}]")
+                raise
+
+        return check_list
+    if typ in _BY_NAME:
+        cls = _BY_NAME[typ]
+
+        def check_message(val, where, name):
+            return _build(cls, val, lambda: f"{_where(where)}.{name}")
+
+        return check_message
+    raise TypeError(f"unsupported field type {typ}")  # pragma: no cover - a programming error
+
+
+_CHECKERS = {cls: [(name, _make_checker(typ)) for name, typ in _FIELD_TYPES[cls]] for cls in MESSAGE_TYPES}

@@ -31,6 +31,7 @@ from world.fleet import Deliveries, FleetSim
 from world.keys import Keys
 from world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, Tick, decode,
                             encode)
+from world.recording import scene_every
 from world.scenario import Scenario, scenario_to_dict
 
 MODES = ("lockstep", "realtime")
@@ -83,10 +84,11 @@ class WorldShell:
         self.gone: set[int] = set()
         self.service_live = False
         self.service_failures = 0
+        self.timing: list[tuple[float, float, float]] = []  # per tick: publish, wait for replies, step (s)
         self.stop = threading.Event()
         self.info = {"scenario": scenario_to_dict(scenario), "mode": opts.mode,
                      "cell_size": scenario.robot.sensing_radius, "subscribe_radius": subscribe_radius(scenario),
-                     "telemetry": opts.telemetry, "run": keys.run}
+                     "telemetry": opts.telemetry, "bvc_every": scene_every(scenario.dt), "run": keys.run}
         self._info_bytes = json.dumps(self.info)
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._entities = [
@@ -222,6 +224,7 @@ class WorldShell:
         start = time.monotonic()
         realtime = self.opts.mode == "realtime"
         while not fleet.done and not self.stop.is_set():
+            t0 = time.perf_counter()
             d = fleet.begin_tick()
             if d.requests:
                 fleet.service_replies(d.requests, self._service(d))
@@ -232,8 +235,11 @@ class WorldShell:
                             len(d.beacons.get(rid, ())), d.replies.get(rid, []))
                 self._put(self.keys.tick(rid), encode(tick))
             deadline = start + (d.tick + 1) * fleet.dt if realtime else None
+            t1 = time.perf_counter()
             steps = self._collect(fleet, d.tick, deadline)
+            t2 = time.perf_counter()
             fleet.end_tick(steps)
+            self.timing.append((t1 - t0, t2 - t1, time.perf_counter() - t2))
             if fleet.k % fleet.per_second == 0 or fleet.done:
                 self._progress(fleet)
         if self.stop.is_set() and not fleet.done:
@@ -247,6 +253,21 @@ class WorldShell:
         self._put(self.keys.progress, encode(p))
         if self.on_progress is not None:
             self.on_progress(p)
+
+    def timing_summary(self) -> dict[str, float]:
+        """Median ms per tick the world spent publishing, waiting for the robots, and stepping; its CPU time."""
+        import resource
+
+        import numpy as np
+
+        out: dict[str, float] = {}
+        if self.timing:
+            arr = np.asarray(self.timing) * 1e3
+            for i, name in enumerate(("publish", "wait", "step")):
+                out[f"world_{name}_ms"] = float(np.median(arr[:, i]))
+        use = resource.getrusage(resource.RUSAGE_SELF)
+        out["world_cpu_s"] = float(use.ru_utime + use.ru_stime)
+        return out
 
     def publish_result(self, summary: dict) -> None:
         self._put(self.keys.result, json.dumps(summary).encode())
@@ -297,7 +318,8 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
                        "variant": scenario.planner.variant, "end_reason": fleet.end_reason, "run": run,
                        "mode": opts.mode, "malformed": shell.inbox.total, "malformed_by_key": dict(
                            shell.inbox.dropped), "service_failures": shell.service_failures,
-                       "world_ready_after": live_at, "mcap": str(opts.mcap) if opts.mcap else None}
+                       "world_ready_after": live_at, "mcap": str(opts.mcap) if opts.mcap else None,
+                       **shell.timing_summary()}
             if recorder is not None:
                 recorder.finish(summary)
                 recorder = None

@@ -39,6 +39,8 @@ from world.sim import Event
 STATE, EVENTS, STEP, PATH = "/world/state", "/world/events", "/agent/step", "/agent/path"
 BEACONS, REQUESTS, REPLIES, SUMMARY = "/radio/beacons", "/reservation/requests", "/reservation/replies", \
     "/run/summary"
+SCENE_PERIOD = 0.5  # s between drawings of the robots and their cells
+
 SCENE_MAP, SCENE_ROBOTS, SCENE_PATHS, SCENE_BVC, SCENE_CORRIDORS = (
     "/scene/map", "/scene/robots", "/scene/paths", "/scene/bvc", "/scene/corridors")
 MSGPACK_TOPICS = (STATE, EVENTS, STEP, PATH, BEACONS, REQUESTS, REPLIES, SUMMARY)
@@ -54,6 +56,11 @@ def _pack(obj: Any) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
 
+def scene_every(dt: float) -> int:
+    """Ticks between drawings of robots and cells (robots send their cell polygon on those ticks)."""
+    return max(1, int(round(SCENE_PERIOD / dt)))
+
+
 def event_dict(ev: Event) -> dict:
     return {"t": ev.t, "kind": ev.kind, "robot": ev.robot, "other": ev.other, "detail": ev.detail}
 
@@ -66,7 +73,7 @@ class RunRecorder:
     """
 
     def __init__(self, path: str | Path, scenario: Scenario, corridors: tuple[Corridor, ...], *,
-                 meta: Mapping[str, Any] | None = None, scene_period: float = 0.5,
+                 meta: Mapping[str, Any] | None = None, scene_period: float = SCENE_PERIOD,
                  flush_every: float = 2.0) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -145,13 +152,15 @@ class RunRecorder:
             s = steps[rid]
             self._msg(STEP, t, {"robot": s.robot, "tick": s.tick, "t": s.t, "v": s.v, "omega": s.omega,
                                 "remaining": s.remaining, "tick_ms": s.tick_ms, "replans": s.replans,
-                                "status": s.status, "path_id": s.path_id, "requests": len(s.requests),
+                                "status": s.status, "neighbours": s.neighbours, "path_id": s.path_id,
+                                "requests": len(s.requests),
                                 "costs": s.costs})
             self._status[rid] = STATUS_NAMES.get(s.status, "driving")
             if s.path:
                 self._msg(PATH, t, {"robot": rid, "t": t, "path_id": s.path_id, "points": s.path})
                 self._json(SCENE_PATHS, t, scene.path_update(t, rid, [tuple(p) for p in s.path]))
-            self._bvc[rid] = s.bvc
+            if deliveries.tick % self.scene_every == 0:  # robots send their cell on these ticks only
+                self._bvc[rid] = s.bvc
         st = fleet.state
         self._msg(STATE, st.t, {"tick": deliveries.tick, **state_arrays(st)})
         for ev in events:

@@ -1,7 +1,7 @@
 import msgpack
 import pytest
 
-from world.messages import (BOOK, DENIED, FORWARD, MESSAGE_TYPES, PROTOCOL_VERSION, Beacon, CellBatch, Command,
+from world.messages import (BOOK, decode_cell_batch_for, DENIED, FORWARD, MESSAGE_TYPES, PROTOCOL_VERSION, Beacon, CellBatch, Command,
                             MessageError, Progress, ReplyBatch, RequestBatch, ReservationReply,
                             ReservationRequest, RobotState, StepReply, Tick, decode, encode)
 
@@ -12,7 +12,7 @@ STATE = RobotState(3, 1.5, 2.0, 3.0, 0.5, 0.8, 0.1)
 EXAMPLES = [
     BEACON, STATE, Command(3, 7, 1.5, 0.8, -0.2), REQ, REP,
     Tick(3, 15, 1.5, STATE, [[0, 1], [1, 1]], 4, [REP]),
-    StepReply(3, 15, 1.5, 0.8, 0.1, BEACON, [REQ], 31.5, 0.9, 4, 0, 2, [[0.0, 1.0], [1.0, 2.0]],
+    StepReply(3, 15, 1.5, 0.8, 0.1, BEACON, [REQ], 31.5, 0.9, 4, 0, 5, 2, [[0.0, 1.0], [1.0, 2.0]],
               [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]], [1.0, 2.5]),
     CellBatch(15, 1.5, 0, 1, [BEACON], [[1, 4]]),
     RequestBatch(1.5, [REQ, REQ]),
@@ -69,3 +69,20 @@ def test_nested_fields_are_checked_too():
     bad[8] = "replies"
     with pytest.raises(MessageError, match="tick.replies: expected a list"):
         decode(msgpack.packb(bad))
+
+
+def test_an_agent_decodes_only_the_beacons_addressed_to_it():
+    other = Beacon(4, 1, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.3)
+    data = encode(CellBatch(15, 1.5, 2, -1, [BEACON, other], [[1, 4], [2]]))
+    assert decode_cell_batch_for(data, 1) == (15, 2, -1, [BEACON])
+    assert decode_cell_batch_for(data, 2) == (15, 2, -1, [other])
+    assert decode_cell_batch_for(data, 9)[3] == []
+    raw = msgpack.unpackb(data)
+    raw[6][0][2] = "late"  # a broken beacon for robots 1 and 4
+    bad = msgpack.packb(raw)
+    assert decode_cell_batch_for(bad, 2)[3] == [other]
+    with pytest.raises(MessageError, match=r"cell.beacons\[0\].t: expected a number"):
+        decode_cell_batch_for(bad, 1)
+    for junk in (b"", encode(BEACON), msgpack.packb([PROTOCOL_VERSION, "cell", 1, 0.0, 0, 0, [[1]], []])):
+        with pytest.raises(MessageError):
+            decode_cell_batch_for(junk, 1)

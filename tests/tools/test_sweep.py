@@ -1,0 +1,147 @@
+"""The lag study's instruments: sweeps (CSV, resume, summary), plots, the analysis loader, animations."""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tools.cli import main
+from tools.inprocess import run_inprocess
+from tools.runfile import load_run, recompute_metrics, table
+from tools.sweep import COLUMNS, expand_grid, read_rows, run_sweep, summarize
+from world.corridors import detect_corridors
+from world.errors import VoronavError
+from world.recording import RunRecorder
+from world.scenario import load_scenario
+
+ROOM = str(Path(__file__).resolve().parents[1] / "data" / "e2e_room.toml")
+
+
+def _grid(seeds=(0, 1)):
+    return expand_grid(envs=[ROOM], agents=[], spacings=[], variants=["bvc", "full"], delays=[0.0, 200.0],
+                       losses=[0.3], seeds=list(seeds))
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "s.csv"
+    rows, made = run_sweep(_grid(), out, jobs=1, progress=False)
+    return out, rows, made
+
+
+def test_one_row_per_run_with_every_column(sweep):
+    out, rows, made = sweep
+    assert made == 8 and len(rows) == 8
+    with open(out, newline="") as f:
+        header = next(csv.reader(f))
+    assert tuple(header) == COLUMNS
+    assert len({r["run_id"] for r in rows}) == 8
+    for r in rows:
+        assert r["variant"] in ("bvc", "full") and r["beacon_delay_ms"] in (0.0, 200.0)
+        assert r["resv_delay_ms"] == r["beacon_delay_ms"] and r["loss"] == 0.3 and r["agents"] == 4
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["runner"] == "inprocess"
+        assert r["collided_fraction"] == r["collided"] / 4
+        assert Path(r["mcap"]).stat().st_size > 0
+    # the channel model is applied: a lossy channel drops messages
+    assert all(r["messages_dropped"] > 0 for r in rows)
+
+
+def test_resuming_runs_nothing_twice(sweep):
+    out, rows, _ = sweep
+    again, made = run_sweep(_grid(), out, jobs=1, progress=False)
+    assert made == 0 and len(again) == 8
+    more, made = run_sweep(_grid(seeds=(0, 1, 2)), out, jobs=1, progress=False)
+    assert made == 4 and len(more) == 12
+    assert len({r["run_id"] for r in more}) == 12
+
+
+def test_summary_over_seeds(sweep):
+    _, rows, _ = sweep
+    summary = summarize(rows)
+    assert len(summary) == 4 and all(s["seeds"] == 2 for s in summary)
+    for s in summary:
+        mine = [r["success_rate"] for r in rows if r["variant"] == s["variant"]
+                and r["beacon_delay_ms"] == s["beacon_delay_ms"]]
+        assert s["success_rate_mean"] == pytest.approx(np.mean(mine))
+        assert s["success_rate_min"] == min(mine) and s["success_rate_max"] == max(mine)
+
+
+def test_plots_from_the_csv(sweep, capsys):
+    out, _, _ = sweep
+    assert main(["plot", str(out), "-o", str(out.with_name("fig"))]) == 0
+    written = [Path(line.split(" ", 1)[1]) for line in capsys.readouterr().out.splitlines()
+               if line.startswith("wrote ")]
+    assert written and all(p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 10_000 for p in written)
+    assert any("delay" in p.name for p in written)
+
+
+def test_bad_grids_are_named():
+    with pytest.raises(VoronavError, match="unknown variant"):
+        expand_grid(envs=["env1"], agents=[5], spacings=[4.0], variants=["nope"])
+    with pytest.raises(VoronavError, match="not both"):
+        expand_grid(envs=["env1"], agents=[5], spacings=[4.0], variants=["full"], delays=[0.0],
+                    beacon_delays=[100.0])
+    with pytest.raises(VoronavError, match="loss"):
+        expand_grid(envs=["env1"], agents=[5], spacings=[4.0], variants=["full"], losses=[1.5])
+
+
+def test_a_csv_that_is_not_a_sweep(tmp_path):
+    bad = tmp_path / "x.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(VoronavError, match="not a voronav sweep CSV"):
+        read_rows(bad)
+
+
+@pytest.mark.parametrize("variant", ["bvc", "bvc-lag"])
+def test_with_every_beacon_lost_bvc_sees_no_one_and_collides(tmp_path, variant):
+    sc = load_scenario("env1", agents=10, variant=variant)
+    from dataclasses import replace
+
+    sc = replace(sc, channel=replace(sc.channel, beacons=replace(sc.channel.beacons, loss=1.0)))
+    mcap = tmp_path / "lost.mcap"
+    rec = RunRecorder(mcap, sc, detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin),
+                      meta={"variant": variant})
+    res = run_inprocess(sc, sink=rec)
+    rec.finish(res.metrics.to_dict())
+    run = load_run(mcap)
+    assert run.steps and all(s["neighbours"] == 0 for s in run.steps)
+    assert res.metrics.collided > 0 and res.metrics.messages_delivered == 0
+
+
+def test_loader_path_lengths_equal_the_report(tmp_path, capsys):
+    mcap = tmp_path / "r.mcap"
+    assert main(["run", ROOM, "--inprocess", "--quiet", "--json", "-o", str(mcap)]) == 0
+    capsys.readouterr()
+    run = load_run(mcap)
+    lengths = run.path_lengths()
+    arrived = run.states["arrived"][-1]
+    rep = recompute_metrics(run)
+    assert np.mean([lengths[int(r)] for r, a in zip(run.ids, arrived) if a]) == pytest.approx(rep.path_length)
+    assert main(["report", str(mcap), "--csv", "paths"]) == 0
+    rows = list(csv.DictReader(capsys.readouterr().out.splitlines()))
+    assert {int(r["robot"]): float(r["path_length"]) for r in rows} == pytest.approx(lengths)
+    assert main(["report", str(mcap), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["path_length"] == rep.path_length
+    # the other tables
+    poses = table(run, "poses")
+    assert len(poses) == len(run.times) * len(run.ids)
+    deliveries = table(run, "deliveries")
+    assert deliveries and all(d["delay"] >= 0.1 - 1e-9 for d in deliveries)  # 100 ms delay plus the tick
+    assert {e["kind"] for e in table(run, "events")} >= {"arrival"}
+
+
+def test_animation_and_paths_picture(tmp_path, capsys):
+    mcap = tmp_path / "a.mcap"
+    assert main(["run", ROOM, "--inprocess", "--quiet", "-o", str(mcap)]) == 0
+    gif = tmp_path / "a.gif"
+    assert main(["animate", str(mcap), "-o", str(gif), "--every", "1.0", "--quiet"]) == 0
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames >= 5
+    png = tmp_path / "paths.png"
+    assert main(["plot", str(mcap), "-o", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert main(["animate", str(mcap), "-o", str(tmp_path / "a.avi")]) == 2

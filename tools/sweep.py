@@ -1,0 +1,296 @@
+"""``voronav sweep``: runs over a grid of communication lag, fleet and method parameters, one CSV row per run.
+
+Axes: environment, agent count, spacing, variant, beacon delay, reservation delay, jitter, loss, seed. Delay may
+be one axis for both channels (``delay``) or one per channel; jitter and loss apply to both channels. Runs go
+in parallel (in-process by default: the runtime's e2e tests show it gives the processes' trajectories; or as
+fleets of processes, one at a time). The CSV is appended run by run, so an interrupted sweep resumes where it
+stopped: a run whose id is already in the CSV is not run again. :func:`summarize` gives mean and spread over
+seeds per grid point.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from world.errors import VoronavError
+from world.metrics import RunMetrics
+from world.scenario import VARIANTS, Scenario, load_scenario
+
+PARAMS = ("env", "agents", "spacing", "variant", "beacon_delay_ms", "resv_delay_ms", "jitter_ms", "loss", "seed")
+METRICS = tuple(f.name for f in fields(RunMetrics))
+COLUMNS = ("run_id", *PARAMS, *(m for m in METRICS if m not in PARAMS), "collided_fraction", "deadlocked_fraction", "end_reason", "runner",
+           "mcap", "run_wall_s")
+SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "path_length", "makespan",
+                   "min_separation")
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One run of a sweep."""
+
+    env: str
+    agents: int | None  # None: the scenario's own agents (a TOML scenario with a list of agents)
+    spacing: float | None
+    variant: str
+    beacon_delay_ms: float
+    resv_delay_ms: float
+    jitter_ms: float
+    loss: float
+    seed: int
+
+    @property
+    def run_id(self) -> str:
+        """A stable id from the parameters (what resuming matches on)."""
+        env = Path(self.env).stem if self.env.endswith(".toml") else self.env
+        n = "-" if self.agents is None else self.agents
+        sp = "-" if self.spacing is None else f"{self.spacing:g}"
+        return (f"{env}-n{n}-s{sp}-{self.variant}-bd{self.beacon_delay_ms:g}"
+                f"-rd{self.resv_delay_ms:g}-j{self.jitter_ms:g}-l{self.loss:g}-seed{self.seed}")
+
+    @property
+    def group(self) -> tuple:
+        """The grid point without the seed (what the summary averages over)."""
+        return tuple(getattr(self, p) for p in PARAMS if p != "seed")
+
+    def scenario(self) -> Scenario:
+        """The scenario of this run: the environment with these agents, variant, seed and channel model."""
+        sc = load_scenario(self.env, agents=self.agents, spacing=self.spacing, variant=self.variant,
+                           seed=self.seed)
+        b = replace(sc.channel.beacons, delay_ms=self.beacon_delay_ms, jitter_ms=self.jitter_ms, loss=self.loss)
+        r = replace(sc.channel.reservation, delay_ms=self.resv_delay_ms, jitter_ms=self.jitter_ms,
+                    loss=self.loss)
+        return replace(sc, channel=replace(sc.channel, beacons=b, reservation=r))
+
+
+def _floats(values: Iterable, name: str, *, lo: float = 0.0, hi: float = math.inf) -> list[float]:
+    out = []
+    for v in values:
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise VoronavError(f"sweep: {name}: {v!r} is not a number") from None
+        if not lo <= f <= hi:
+            raise VoronavError(f"sweep: {name}: {f:g} is outside [{lo:g}, {hi:g}]")
+        out.append(f)
+    if not out:
+        raise VoronavError(f"sweep: {name}: no values")
+    return out
+
+
+def expand_grid(*, envs: list[str], agents: list[int | None], spacings: list[float | None], variants: list[str],
+                delays: list[float] | None = None, beacon_delays: list[float] | None = None,
+                resv_delays: list[float] | None = None, jitters: list[float] = (0.0,),
+                losses: list[float] = (0.0,), seeds: list[int] = (0,)) -> list[SweepPoint]:
+    """Every combination; ``delays`` sets both channels' delay together (then the per-channel lists must be
+    unset); VoronavError naming a bad value."""
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad or not variants:
+        raise VoronavError(f"sweep: unknown variant(s) {bad}; known: {', '.join(VARIANTS)}")
+    if delays is not None and (beacon_delays is not None or resv_delays is not None):
+        raise VoronavError("sweep: give --delay (both channels) or --beacon-delay/--resv-delay, not both")
+    agents = list(agents) or [None]
+    if any(a is not None and int(a) < 1 for a in agents):
+        raise VoronavError("sweep: agent counts must be at least 1")
+    if any(int(s) < 0 for s in seeds) or not seeds:
+        raise VoronavError("sweep: seeds must be integers >= 0")
+    spacings = list(spacings) or [None]
+    if spacings != [None]:
+        spacings = _floats(spacings, "spacing", lo=1e-9)
+    jitters = _floats(jitters, "jitter")
+    losses = _floats(losses, "loss", hi=1.0)
+    if delays is not None:
+        pairs = [(d, d) for d in _floats(delays, "delay")]
+    else:
+        pairs = list(itertools.product(_floats(beacon_delays or [0.0], "beacon delay"),
+                                       _floats(resv_delays or [0.0], "reservation delay")))
+    points = []
+    for env, n, sp, var, (bd, rd), j, loss, seed in itertools.product(envs, agents, spacings, variants, pairs,
+                                                                        jitters, losses, seeds):
+        points.append(SweepPoint(env, None if n is None else int(n), sp, var, bd, rd, j, loss, int(seed)))
+    return points
+
+
+# ---------------------------------------------------------------------------------------------------- running
+def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> dict:
+    """One run, as a CSV row (parameters, metrics, MCAP path). Module-level so a process pool can call it."""
+    t0 = time.perf_counter()
+    sc = point.scenario()
+    mcap = Path(folder) / f"{point.run_id}.mcap" if record else None
+    if processes:
+        from tools.orchestrator import FleetOptions, run_fleet
+
+        fr = run_fleet(sc, FleetOptions(mcap=mcap or Path(folder) / f"{point.run_id}.mcap"))
+        if not fr.summary.get("ok"):
+            raise VoronavError(f"{point.run_id}: the run could not be made: {fr.summary.get('error')}")
+        metrics = {k: fr.summary.get(k) for k in METRICS}
+        end, runner = fr.summary.get("end_reason", ""), "processes"
+        mcap = Path(fr.summary["mcap"])
+    else:
+        from tools.inprocess import run_inprocess
+        from world.corridors import detect_corridors
+        from world.recording import RunRecorder
+
+        recorder = None
+        if mcap is not None:
+            corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+            recorder = RunRecorder(mcap, sc, corridors, meta={"variant": point.variant, "runner": "inprocess",
+                                                              "mode": "lockstep", "stall_window": 30.0,
+                                                              "run": point.run_id})
+        result = None
+        try:
+            result = run_inprocess(sc, sink=recorder)
+        finally:
+            if recorder is not None:
+                recorder.finish({**result.metrics.to_dict(), "end_reason": result.end_reason}
+                                if result is not None else {"end_reason": "error"})
+        metrics = result.metrics.to_dict()
+        end, runner = result.end_reason, "inprocess"
+    row: dict[str, Any] = {"run_id": point.run_id, **asdict(point), **metrics}
+    n = max(1, int(metrics.get("agents") or 1))
+    row["collided_fraction"] = (metrics.get("collided") or 0) / n
+    row["deadlocked_fraction"] = (metrics.get("deadlocked") or 0) / n
+    row.update({"end_reason": end, "runner": runner, "mcap": str(mcap) if mcap else "",
+                "run_wall_s": round(time.perf_counter() - t0, 3)})
+    return row
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a sweep CSV (numbers parsed); [] when it does not exist."""
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in ("run_id", *PARAMS) if c not in (reader.fieldnames or [])]
+        if missing:
+            raise VoronavError(f"{path}: not a voronav sweep CSV (missing columns {missing})")
+        return [{k: _parse(v) for k, v in row.items()} for row in reader]
+
+
+def _parse(text: str):
+    if text is None or text == "":
+        return None
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, processes: bool = False,
+              record: bool = True, progress: bool = True,
+              on_row: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
+    """Run every point not already in ``out`` (appending a row as each finishes); (all rows, runs made now)."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done = {r["run_id"] for r in read_rows(out)}
+    todo = [p for p in points if p.run_id not in done]
+    ids = [p.run_id for p in points]
+    dupes = sorted({i for i in ids if ids.count(i) > 1})
+    if dupes:
+        raise VoronavError(f"sweep: the grid repeats runs {dupes[:3]}")
+    folder = out.with_suffix("")  # MCAP files go in a folder named after the CSV
+    if record:
+        folder.mkdir(parents=True, exist_ok=True)
+    new_file = not out.exists() or out.stat().st_size == 0
+    jobs = jobs or (1 if processes else (os.cpu_count() or 1))
+    bar = tqdm(total=len(points), initial=len(points) - len(todo), unit="run", disable=not progress,
+               file=sys.stderr, desc="sweep")
+    made = 0
+    with open(out, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+            f.flush()
+
+        def keep(row: dict) -> None:
+            nonlocal made
+            writer.writerow(row)
+            f.flush()
+            made += 1
+            bar.set_postfix_str(f"{row['run_id']}: SR {row['success_rate']}", refresh=False)
+            bar.update(1)
+            if on_row is not None:
+                on_row(row)
+
+        if jobs <= 1 or len(todo) <= 1:
+            for p in todo:
+                keep(run_point(p, str(folder), processes, record))
+        else:
+            ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                # longest runs first keeps every worker busy to the end
+                order = sorted(todo, key=lambda p: -(p.agents or 0))
+                pending = {pool.submit(run_point, p, str(folder), processes, record): p for p in order}
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        pending.pop(fut)
+                        keep(fut.result())
+    bar.close()
+    return read_rows(out), made
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Per grid point (every parameter but the seed): the number of seeds, and mean, std, min and max of the
+    success rate, collided and deadlocked fractions, path length, makespan and minimum separation."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[p] for p in PARAMS if p != "seed"), []).append(r)
+    out = []
+    for key, rs in groups.items():
+        s: dict[str, Any] = dict(zip([p for p in PARAMS if p != "seed"], key))
+        s["seeds"] = len(rs)
+        for m in SUMMARY_METRICS:
+            vals = [float(r[m]) for r in rs if r.get(m) is not None and r.get(m) != ""]
+            vals = [v for v in vals if math.isfinite(v)]
+            if vals:
+                mean = sum(vals) / len(vals)
+                std = math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
+                s.update({f"{m}_mean": mean, f"{m}_std": std, f"{m}_min": min(vals), f"{m}_max": max(vals)})
+            else:
+                s.update({f"{m}_mean": None, f"{m}_std": None, f"{m}_min": None, f"{m}_max": None})
+        out.append(s)
+    return out
+
+
+def write_summary(rows: list[dict], path: Path) -> Path:
+    """The summary as CSV."""
+    summary = summarize(rows)
+    if not summary:
+        raise VoronavError("sweep: no rows to summarize")
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(summary[0]))
+        writer.writeheader()
+        writer.writerows(summary)
+    return path
+
+
+def format_summary(rows: list[dict]) -> str:
+    """A plain-text table of the summary: one line per grid point."""
+    lines = [f"{'env':<6}{'n':>4}{'sp':>4} {'variant':<12}{'bd':>6}{'rd':>6}{'jit':>5}{'loss':>6}{'seeds':>6}"
+             f"{'SR':>12}{'collided':>12}{'deadlocked':>12}{'path m':>8}"]
+    for s in summarize(rows):
+        def ms(m):
+            if s[f"{m}_mean"] is None:
+                return "-"
+            return f"{s[f'{m}_mean']:.2f}±{s[f'{m}_std']:.2f}"
+        env = Path(s["env"]).stem if str(s["env"]).endswith(".toml") else s["env"]
+        path = f"{s['path_length_mean']:.1f}" if s["path_length_mean"] is not None else "-"
+        lines.append(f"{env:<6}{s['agents'] or '-':>4}{s['spacing'] or '-':>4} {s['variant']:<12}{s['beacon_delay_ms']:>6g}"
+                     f"{s['resv_delay_ms']:>6g}{s['jitter_ms']:>5g}{s['loss']:>6g}{s['seeds']:>6}"
+                     f"{ms('success_rate'):>12}{ms('collided_fraction'):>12}{ms('deadlocked_fraction'):>12}"
+                     f"{path:>8}")
+    return "\n".join(lines)
