@@ -25,7 +25,10 @@ class AgentStepper:
         self.core = core
         self.telemetry = telemetry
         self.bvc_every = max(1, int(bvc_every))  # the cell polygon is for drawing: every few ticks is enough
+        # the world's stall detector looks once per simulated second, at the reply to the tick before it
+        self.remaining_every = max(1, int(round(1.0 / core.cfg.dt)))
         self._sent_path_id = -1
+        self._sent_costs = None
 
     def step(self, tick: Tick, beacons: list[Beacon]) -> StepReply:
         """One tick of the robot: the core's decision plus telemetry, as the message the world expects."""
@@ -34,7 +37,10 @@ class AgentStepper:
         t0 = time.perf_counter()
         action = core.step(Observation(tick.t, st, tuple(beacons), tuple(tick.replies)))
         tick_ms = (time.perf_counter() - t0) * 1e3
-        remaining = core.remaining(st.x, st.y, st.theta)
+        if (tick.tick + 1) % self.remaining_every == 0:
+            remaining = core.remaining(st.x, st.y, st.theta)
+        else:
+            remaining = -1.0  # not asked for this tick: the world keeps the last value
         status = ARRIVED if core.arrived else (WAITING if core.waiting else DRIVING)
         path: list[list[float]] = []
         bvc: list[list[float]] = []
@@ -43,17 +49,18 @@ class AgentStepper:
             if core.path is not None and core.path_id != self._sent_path_id:
                 self._sent_path_id = core.path_id
                 step = max(1, int(np.ceil(len(core.path.x) / MAX_PATH_POINTS)))
-                xs, ys = core.path.x[::step], core.path.y[::step]
-                path = [[round(float(x), 3), round(float(y), 3)] for x, y in zip(xs, ys)]
+                path = np.round(np.column_stack([core.path.x[::step], core.path.y[::step]]), 3).tolist()
             cell = core.last_cell
             if cell is not None and len(cell) and tick.tick % self.bvc_every == 0:
                 r = core.cfg.sensing_radius
                 box = (st.x - r, st.y - r, st.x + r, st.y + r)
                 poly = cell_polygon(cell, box)
                 if not poly.is_empty:
-                    bvc = [[round(float(x), 3), round(float(y), 3)] for x, y in poly.exterior.coords[:-1]]
-            if core.last_costs is not None:
-                costs = [round(float(c), 4) if np.isfinite(c) else 1e9 for c in np.asarray(core.last_costs)[:, 0]]
+                    bvc = np.round(np.asarray(poly.exterior.coords)[:-1], 3).tolist()
+            if core.last_costs is not None and core.last_costs is not self._sent_costs:  # a new replanning
+                self._sent_costs = core.last_costs
+                total = np.asarray(core.last_costs)[:, 0]
+                costs = np.round(np.where(np.isfinite(total), total, 1e9), 4).tolist()
         cmd = action.command
         return StepReply(robot=core.id, tick=tick.tick, t=tick.t, v=float(cmd.v), omega=float(cmd.omega),
                          beacon=action.beacon, requests=list(action.requests), remaining=float(remaining),

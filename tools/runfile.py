@@ -220,7 +220,8 @@ def recompute_metrics(run: RunData, *, stall_window: float | None = None) -> Run
             continue
         for s in steps_by_tick.get(tick, ()):
             i = row_of[int(s["robot"])]
-            remaining[i] = s["remaining"] if s["remaining"] >= 0 else np.nan
+            if s["remaining"] >= 0:
+                remaining[i] = s["remaining"]
             replans[int(s["robot"])] = int(s["replans"])
             tick_ms.append(float(s["tick_ms"]))
         evs = [e for e in events_by_tick.get(tick, []) if e.kind not in ("stall", "died")]

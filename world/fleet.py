@@ -198,7 +198,8 @@ class FleetSim:
                     self.beacon_channel.send(k, int(self.ids[other]), step.beacon)
             for req in step.requests:
                 self.resv_channel.send(k, SERVICE, req)
-            self.remaining[row] = step.remaining if step.remaining >= 0 else np.nan
+            if step.remaining >= 0:  # robots report it once per simulated second (-1: not this tick)
+                self.remaining[row] = step.remaining
             self.counters.replans[rid] = step.replans
             self.counters.tick_ms.append(step.tick_ms)
         self.state, events = self.world.step(state, commands)
