@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from world.channel import make_channels
-from world.keys import cell_of
+from world.keys import cell_of, cell_size_for
 from world.messages import (STOPPED, Beacon, CellBatch, ReplyBatch, ReservationReply, ReservationRequest, RobotState,
                             StepReply)
 from world.metrics import MetricsRecorder, RunMetrics
@@ -81,7 +81,7 @@ class FleetSim:
         self.rows = {int(r): i for i, r in enumerate(self.ids)}
         self.dt = scenario.dt
         self.sensing = scenario.robot.sensing_radius
-        self.cell_size = float(cell_size or scenario.robot.sensing_radius)
+        self.cell_size = float(cell_size or cell_size_for(scenario.robot.sensing_radius))
         self.beacon_channel, self.resv_channel = make_channels(
             scenario.channel.beacons, scenario.channel.reservation, scenario.dt, scenario.seed)
         self.metrics = MetricsRecorder()

@@ -118,6 +118,14 @@ class Keys:
         return int(last)
 
 
+CELLS_PER_SENSING = 0.5  # a spatial cell is two sensing radii wide: a robot listens to 1-4 cells, not 4-9
+
+
+def cell_size_for(sensing_radius: float) -> float:
+    """The side of the spatial cells (m) for robots that sense this far."""
+    return float(sensing_radius) / CELLS_PER_SENSING
+
+
 def cell_of(x: float, y: float, size: float) -> tuple[int, int]:
     """The spatial cell (cx, cy) holding point (x, y) for cells of ``size`` metres."""
     return int(math.floor(x / size)), int(math.floor(y / size))

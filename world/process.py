@@ -28,7 +28,7 @@ import zenoh
 from world.bus import BusError, Inbox, open_session
 from world.corridors import detect_corridors
 from world.fleet import Deliveries, FleetSim
-from world.keys import Keys
+from world.keys import Keys, cell_size_for
 from world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, Tick, decode,
                             encode)
 from world.recording import scene_every
@@ -87,7 +87,7 @@ class WorldShell:
         self.timing: list[tuple[float, float, float]] = []  # per tick: publish, wait for replies, step (s)
         self.stop = threading.Event()
         self.info = {"scenario": scenario_to_dict(scenario), "mode": opts.mode,
-                     "cell_size": scenario.robot.sensing_radius, "subscribe_radius": subscribe_radius(scenario),
+                     "cell_size": cell_size_for(scenario.robot.sensing_radius), "subscribe_radius": subscribe_radius(scenario),
                      "telemetry": opts.telemetry, "bvc_every": scene_every(scenario.dt), "run": keys.run}
         self._info_bytes = json.dumps(self.info)
         self._pubs: dict[str, zenoh.Publisher] = {}
