@@ -24,7 +24,7 @@ from reservation.batch import handle_batch
 from reservation.table import ReservationError, ReservationTable
 from world.bus import BusError, Inbox, get_json, open_session
 from world.corridors import detect_corridors
-from world.keys import Keys
+from world.keys import KeyExprError, Keys
 from world.messages import MessageError, ReservationRequest, RequestBatch, decode, encode
 from world.scenario import scenario_from_dict
 
@@ -76,15 +76,14 @@ class ReservationService:
         query.reply(self.keys.reservation, encode(out))
 
     def _reply_state(self, query: zenoh.Query, key: str) -> None:
-        last = key.rsplit("/", 1)[-1]
         with self.lock:
-            if last in ("*", "**"):
+            if key.rsplit("/", 1)[-1] in ("*", "**"):
                 wanted = list(self.table.corridor_ids)
             else:
                 try:
-                    wanted = [int(last)]
-                except ValueError:
-                    query.reply_err(json.dumps({"error": f"no corridor {last!r}"}))
+                    wanted = [self.keys.corridor_of(key)]
+                except KeyExprError as exc:
+                    query.reply_err(json.dumps({"error": str(exc)}))
                     return
             try:
                 states = [self.table.status(c, self.now) for c in wanted]

@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from world.errors import VoronavError
@@ -225,22 +226,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sc = _resolve_scenario(args)
     if args.inprocess:
-        from tools.inprocess import run_inprocess
-        from world.corridors import detect_corridors
-        from world.recording import RunRecorder
+        from tools.inprocess import run_recorded
 
         mcap = Path(args.output) if args.output else Path("runs") / f"{sc.name}-{len(sc.agents)}-inprocess.mcap"
-        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
-        recorder = RunRecorder(mcap, sc, corridors, meta={"variant": sc.planner.variant, "runner": "inprocess",
-                                                          "mode": "lockstep", "stall_window": 30.0})
-        result = None
-        try:
-            with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
-                result = run_inprocess(sc, progress=bar.update, sink=recorder)
-        finally:
-            m = {} if result is None else {**result.metrics.to_dict(), "end_reason": result.end_reason}
-            m.update({"ok": result is not None, "variant": sc.planner.variant, "mcap": str(mcap)})
-            recorder.finish(m)
+        with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
+            _, m = run_recorded(sc, mcap, progress=bar.update)
         return _finish_run(sc, m, mcap, args, "in-process")
 
     from tools.orchestrator import FleetOptions, run_fleet
@@ -317,10 +307,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                          delays=args.delay, beacon_delays=args.beacon_delay, resv_delays=args.resv_delay,
                          jitters=args.jitter, losses=args.loss, seeds=args.seeds)
     out = Path(args.output)
-    t0 = __import__("time").perf_counter()
+    t0 = time.perf_counter()
     rows, made = run_sweep(points, out, jobs=args.jobs, processes=args.processes, record=not args.no_mcap,
                            progress=not args.quiet)
-    wall = __import__("time").perf_counter() - t0
+    wall = time.perf_counter() - t0
     wanted = {p.run_id for p in points}
     rows = [r for r in rows if r["run_id"] in wanted]
     summary = write_summary(rows, out.with_name(out.stem + "-summary.csv"))

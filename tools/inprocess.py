@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from reservation.batch import handle_batch
 from reservation.table import ReservationTable
 from world.corridors import detect_corridors
 from world.fleet import FleetSim, Sink
-from world.messages import RequestBatch, StepReply, Tick
+from world.messages import RequestBatch, StepReply
 from world.metrics import RunMetrics
 from world.recording import scene_every
 from world.scenario import Scenario
@@ -70,9 +71,7 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
             fleet.service_replies(d.requests, handle_batch(table, RequestBatch(d.t, d.requests)))
         steps: dict[int, StepReply] = {}
         for rid in fleet.live_robots():
-            tick = Tick(rid, d.tick, d.t, fleet.robot_state(rid), d.cells.get(rid, []),
-                        len(d.beacons.get(rid, ())), d.replies.get(rid, []))
-            steps[rid] = steppers[rid].step(tick, d.beacons.get(rid, []))
+            steps[rid] = steppers[rid].step(fleet.tick_for(rid, d), d.beacons.get(rid, []))
         fleet.end_tick(steps)
         times.append(fleet.state.t)
         poses.append(fleet.state.poses)
@@ -83,3 +82,24 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     return RunResult(scenario, cfg.variant, metrics, np.asarray(times), np.stack(poses), fleet.ids,
                      np.asarray(state.arrived).copy(), np.asarray(state.collided).copy(), fleet.events,
                      {i: s.core.replans for i, s in steppers.items()}, fleet.end_reason)
+
+
+def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None,
+                 progress=None) -> tuple[RunResult | None, dict]:
+    """``run_inprocess`` recorded to ``mcap``; (the result, the summary written to the file). The file is
+    finished even when the run raises (the result is then None and the exception propagates)."""
+    from world.recording import RunRecorder
+
+    corridors = detect_corridors(scenario.world, scenario.robot.radius, margin=scenario.planner.margin)
+    recorder = RunRecorder(mcap, scenario, corridors, meta={"variant": scenario.planner.variant,
+                                                            "runner": "inprocess", "mode": "lockstep",
+                                                            "stall_window": 30.0, **(meta or {})})
+    result = None
+    summary: dict = {}
+    try:
+        result = run_inprocess(scenario, progress=progress, sink=recorder)
+    finally:
+        summary = {} if result is None else {**result.metrics.to_dict(), "end_reason": result.end_reason}
+        summary.update({"ok": result is not None, "variant": scenario.planner.variant, "mcap": str(mcap)})
+        recorder.finish(summary)
+    return result, summary

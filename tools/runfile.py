@@ -158,8 +158,6 @@ def load_run(path: str | Path) -> RunData:
             for meta in reader.iter_metadata():
                 if meta.name == "config":
                     config = dict(meta.metadata)
-            f.seek(0)
-            reader = make_reader(f)
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 topic = channel.topic
                 if topic == STATE:

@@ -136,23 +136,12 @@ def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> 
         end, runner = fr.summary.get("end_reason", ""), "processes"
         mcap = Path(fr.summary["mcap"])
     else:
-        from tools.inprocess import run_inprocess
-        from world.corridors import detect_corridors
-        from world.recording import RunRecorder
+        from tools.inprocess import run_inprocess, run_recorded
 
-        recorder = None
         if mcap is not None:
-            corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
-            recorder = RunRecorder(mcap, sc, corridors, meta={"variant": point.variant, "runner": "inprocess",
-                                                              "mode": "lockstep", "stall_window": 30.0,
-                                                              "run": point.run_id})
-        result = None
-        try:
-            result = run_inprocess(sc, sink=recorder)
-        finally:
-            if recorder is not None:
-                recorder.finish({**result.metrics.to_dict(), "end_reason": result.end_reason}
-                                if result is not None else {"end_reason": "error"})
+            result, _ = run_recorded(sc, mcap, meta={"run": point.run_id})
+        else:
+            result = run_inprocess(sc)
         metrics = result.metrics.to_dict()
         end, runner = result.end_reason, "inprocess"
     row: dict[str, Any] = {"run_id": point.run_id, **asdict(point), **metrics}

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from world.channel import make_channels
 from world.keys import cell_of, cell_size_for
 from world.messages import (STOPPED, Beacon, CellBatch, ReplyBatch, ReservationReply, ReservationRequest, RobotState,
-                            StepReply)
+                            StepReply, Tick)
 from world.metrics import MetricsRecorder, RunMetrics
 from world.scenario import Scenario
 from world.sim import Event, StallDetector, WorldState, world_from_scenario
@@ -115,6 +115,11 @@ class FleetSim:
         s, i = self.state, self.rows[robot]
         return RobotState(robot=int(robot), t=float(s.t), x=float(s.x[i]), y=float(s.y[i]),
                           theta=float(s.theta[i]), v=float(s.v[i]), omega=float(s.omega[i]))
+
+    def tick_for(self, robot: int, d: Deliveries) -> Tick:
+        """The Tick this robot gets for the deliveries ``d``: its state, its reservation replies, its cells."""
+        return Tick(robot, d.tick, d.t, self.robot_state(robot), d.cells.get(robot, []),
+                    len(d.beacons.get(robot, ())), d.replies.get(robot, []))
 
     def live_robots(self) -> list[int]:
         """Robots whose process is alive, in row order."""

@@ -25,11 +25,11 @@ from typing import Any, Callable
 
 import zenoh
 
-from world.bus import BusError, Inbox, open_session
+from world.bus import Inbox, open_session
 from world.corridors import detect_corridors
 from world.fleet import Deliveries, FleetSim
 from world.keys import Keys, cell_size_for
-from world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, Tick, decode,
+from world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, decode,
                             encode)
 from world.recording import scene_every
 from world.scenario import Scenario, scenario_to_dict
@@ -231,9 +231,7 @@ class WorldShell:
             for (cx, cy), batch in d.batches.items():
                 self._put(self.keys.cell(cx, cy), encode(batch))
             for rid in fleet.live_robots():
-                tick = Tick(rid, d.tick, d.t, fleet.robot_state(rid), d.cells.get(rid, []),
-                            len(d.beacons.get(rid, ())), d.replies.get(rid, []))
-                self._put(self.keys.tick(rid), encode(tick))
+                self._put(self.keys.tick(rid), encode(fleet.tick_for(rid, d)))
             deadline = start + (d.tick + 1) * fleet.dt if realtime else None
             t1 = time.perf_counter()
             steps = self._collect(fleet, d.tick, deadline)
