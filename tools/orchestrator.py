@@ -31,6 +31,8 @@ from world.scenario import Scenario, scenario_to_dict
 
 GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
 MEMORY_EVERY = 2.0  # s between samples of the agent processes' memory
+MEMORY_PER_SAMPLE = 16  # agents read per sample, in turn: reading /proc is ~ms per process under load, and this
+# process hosts the router
 
 
 def process_memory_mb(pid: int) -> tuple[float, float] | None:
@@ -240,10 +242,13 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
                                              "--timeout", str(opts.start_timeout)])
         world = children.procs["world"]
         next_sample = time.monotonic()
+        sample_at = 0
         while not done.is_set():
             if time.monotonic() >= next_sample and live_at:
                 next_sample = time.monotonic() + MEMORY_EVERY
-                for a in sc.agents:
+                turn = [sc.agents[(sample_at + i) % n] for i in range(min(n, MEMORY_PER_SAMPLE))]
+                sample_at += len(turn)
+                for a in turn:
                     proc = children.procs.get(f"agent-{a.id}")
                     mem = process_memory_mb(proc.pid) if proc is not None else None
                     if mem is not None:
