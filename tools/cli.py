@@ -323,6 +323,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_summary(args: argparse.Namespace) -> int:
+    from tools.sweep import format_summary, markdown_table, read_rows, write_summary
+
+    src = Path(args.source)
+    if not src.is_file():
+        raise VoronavError(f"{src}: no such sweep CSV")
+    rows = read_rows(src)
+    if args.markdown:
+        print(markdown_table(rows, across=args.across))
+        return 0
+    out = write_summary(rows, src.with_name(src.stem + "-summary.csv"))
+    print(format_summary(rows))
+    print(f"{len(rows)} runs in {src}\nwrote {out}")
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     src = Path(args.source)
     if src.suffix == ".csv":
@@ -499,6 +515,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_sweep)
 
+    p = sub.add_parser("summary", help="a finished sweep's summary over seeds, as text or a Markdown table")
+    p.add_argument("source", help="a sweep .csv")
+    p.add_argument("--markdown", action="store_true",
+                   help="one Markdown table: SR (collided / deadlocked) per grid point, one column per value "
+                        "of --across")
+    p.add_argument("--across", default="beacon_delay_ms",
+                   help="the parameter whose values are the columns (default beacon_delay_ms; e.g. loss)")
+    p.set_defaults(func=cmd_summary)
+
     p = sub.add_parser("plot", help="PNGs from a sweep CSV, or the paths of a recorded run")
     p.add_argument("source", help="a sweep .csv or a run .mcap")
     p.add_argument("-o", "--output", help="PNG (for a run) or file prefix (for a sweep)")
@@ -580,6 +605,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("voronav: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`voronav report ... | head`): not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")  # so the interpreter's final flush does not raise again
+        except OSError:
+            pass
+        return 0
 
 
 if __name__ == "__main__":

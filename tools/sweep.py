@@ -283,3 +283,43 @@ def format_summary(rows: list[dict]) -> str:
                      f"{ms('success_rate'):>12}{ms('collided_fraction'):>12}{ms('deadlocked_fraction'):>12}"
                      f"{path:>8}")
     return "\n".join(lines)
+
+
+def markdown_table(rows: list[dict], across: str = "beacon_delay_ms") -> str:
+    """A Markdown table of the summary with one column per value of ``across`` (default the beacon delay) and
+    one row per combination of the other parameters that vary in ``rows`` (the seed aside). Each cell is the
+    mean over seeds of ``SR (collided / deadlocked)``; a grid point with no runs is ``–``."""
+    if across not in PARAMS or across == "seed":
+        raise VoronavError(f"sweep table: cannot put {across!r} across; choose one of "
+                           f"{', '.join(p for p in PARAMS if p != 'seed')}")
+    summary = summarize(rows)
+    if not summary:
+        raise VoronavError("sweep table: no rows to summarize")
+    others = [p for p in PARAMS if p not in ("seed", across)]
+    # A delay given for both channels (``--delay``) varies both columns together: show it once, as "delay".
+    one_delay = across != "resv_delay_ms" and all(s["resv_delay_ms"] == s["beacon_delay_ms"] for s in summary)
+    if one_delay:
+        others.remove("resv_delay_ms")
+    varying = [p for p in others if len({s[p] for s in summary}) > 1]
+    names = {"beacon_delay_ms": "delay ms" if one_delay else "beacon delay ms", "resv_delay_ms": "resv delay ms",
+             "jitter_ms": "jitter ms"}
+    xs = sorted({s[across] for s in summary}, key=_sort_key)
+    order: dict[tuple, None] = {}
+    cells: dict[tuple, str] = {}
+    for s in summary:
+        label = tuple(s[p] for p in varying)
+        order.setdefault(label, None)
+        cells[label, s[across]] = (f"{s['success_rate_mean']:.2f} ({s['collided_fraction_mean']:.2f}/"
+                                   f"{s['deadlocked_fraction_mean']:.2f})")
+    def fmt(v):
+        return f"{v:g}" if isinstance(v, float) else (Path(v).stem if str(v).endswith(".toml") else str(v))
+    unit = " ms" if across.endswith("_ms") else ""
+    head = [names.get(p, p) for p in varying] + [f"{fmt(x)}{unit}" for x in xs]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label in order:
+        lines.append("| " + " | ".join([fmt(v) for v in label] + [cells.get((label, x), "–") for x in xs]) + " |")
+    return "\n".join(lines)
+
+
+def _sort_key(v):
+    return (0, v, "") if isinstance(v, (int, float)) else (1, 0, str(v))

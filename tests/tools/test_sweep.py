@@ -68,6 +68,32 @@ def test_summary_over_seeds(sweep):
         assert s["success_rate_min"] == min(mine) and s["success_rate_max"] == max(mine)
 
 
+def test_markdown_table_of_the_summary(sweep, capsys):
+    out, rows, _ = sweep
+    assert main(["summary", str(out), "--markdown"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0] == "| variant | 0 ms | 200 ms |"
+    body = {line.split(" | ")[0].strip("| "): line.strip("| ").split(" | ")[1:] for line in lines[2:]}
+    assert set(body) == {"bvc", "full"}
+    for s in summarize(rows):
+        col = 0 if s["beacon_delay_ms"] == 0 else 1
+        sr, rest = body[s["variant"]][col].split(" (")
+        assert float(sr) == pytest.approx(s["success_rate_mean"], abs=0.005)
+        cf, df = rest.rstrip(")").split("/")
+        assert float(cf) == pytest.approx(s["collided_fraction_mean"], abs=0.005)
+        assert float(df) == pytest.approx(s["deadlocked_fraction_mean"], abs=0.005)
+    assert main(["summary", str(out), "--markdown", "--across", "loss"]) == 0
+    assert capsys.readouterr().out.splitlines()[0] == "| variant | delay ms | 0.3 |"
+
+
+def test_summary_of_bad_input_is_named(tmp_path, sweep, capsys):
+    out, _, _ = sweep
+    assert main(["summary", str(tmp_path / "none.csv")]) == 2
+    assert "no such sweep CSV" in capsys.readouterr().err
+    assert main(["summary", str(out), "--markdown", "--across", "seed"]) == 2
+    assert "cannot put 'seed' across" in capsys.readouterr().err
+
+
 def test_plots_from_the_csv(sweep, capsys):
     out, _, _ = sweep
     assert main(["plot", str(out), "-o", str(out.with_name("fig"))]) == 0
