@@ -8,6 +8,9 @@ Definitions, per agent at the end of a run:
   stalled (:class:`world.sim.StallDetector`) at the end. A robot that arrived is never deadlocked. A robot whose
   process died and that had not arrived counts here too (``died`` counts them separately).
 - **success** = arrived and not collided; SR = 1 - DF - CF with DF = deadlocked / N and CF = collided / N.
+- **robot_contact** / **obstacle_contact**: how many agents touched another robot / an obstacle (or the bounds)
+  at some time. They split ``collided`` by what was hit (an agent can count in both): the BVC's guarantee is
+  about robots, the controller's clearance about obstacles.
 
 ``path_length`` is the mean odometer of the agents that arrived (collided or not), ``makespan`` the last arrival
 time, ``mean_time_to_goal`` the mean arrival time of the agents that arrived; all NaN when none arrived.
@@ -60,6 +63,8 @@ class RunMetrics:
     wall_time: float
     died: int = 0  # agents whose process died (already counted in collided or deadlocked unless they arrived)
     stalled: int = 0  # deadlocked agents that were stalled at the end (the rest ran out of time still moving)
+    robot_contact: int = 0  # agents that touched another robot at some time
+    obstacle_contact: int = 0  # agents that touched an obstacle or the bounds at some time
 
     @property
     def collision_rate(self) -> float:
@@ -104,6 +109,7 @@ class MetricsRecorder:
         self._prev: np.ndarray | None = None
         self._min_sep = math.inf
         self._collided: np.ndarray | None = None
+        self._touched: dict[str, set[int]] = {"contact_robot": set(), "contact_obstacle": set()}
         self._event_counts: dict[str, int] = {}
         self._ticks: list[np.ndarray] = []
         self._keep = keep_trajectory
@@ -134,6 +140,7 @@ class MetricsRecorder:
                 for rid in (ev.robot, ev.other):
                     if rid in index:
                         self._collided[index[rid]] = True
+                        self._touched[ev.kind].add(int(rid))
         if n >= 2:
             prev = self._prev if self._prev is not None and self._prev.shape == pos.shape else pos
             self._min_sep = min(self._min_sep, _min_gap(prev, pos, state.radius))
@@ -200,6 +207,8 @@ class MetricsRecorder:
             wall_time=float(wall_time),
             died=int((~state.alive).sum()),
             stalled=int((deadlocked & stalled).sum()),
+            robot_contact=len(self._touched["contact_robot"]),
+            obstacle_contact=len(self._touched["contact_obstacle"]),
         )
 
 

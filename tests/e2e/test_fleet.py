@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[2]
 METRIC_KEYS = ("agents", "arrived", "collided", "deadlocked", "success_rate", "path_length", "makespan",
                "mean_time_to_goal", "min_separation", "replans", "bookings_granted", "bookings_denied",
                "bookings_expired", "messages_delivered", "messages_dropped", "tick_p50_ms", "tick_p99_ms",
-               "sim_time", "died", "stalled")
+               "sim_time", "died", "stalled", "robot_contact", "obstacle_contact")
 
 
 def voronav(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:

@@ -89,6 +89,7 @@ def test_recorder_with_world_min_separation_and_collisions():
     assert rec.event_counts == {"contact_robot": 1}
     m = rec.finish(s, None, {}, wall_time=0.0)
     assert m.collided == 2 and m.min_separation == pytest.approx(-0.6)
+    assert m.robot_contact == 2 and m.obstacle_contact == 0
     assert rec.trajectory().shape == (2, 2, 3)
 
 
@@ -96,7 +97,19 @@ def test_recorder_counts_event_contacts_even_if_state_disagrees():
     s = end_state([True, True], [False, False])
     rec = MetricsRecorder()
     rec.observe(s, [Event(1.0, "contact_obstacle", 1)])
-    assert rec.finish(s, None, {}).collided == 1
+    m = rec.finish(s, None, {})
+    assert m.collided == 1 and m.obstacle_contact == 1 and m.robot_contact == 0
+
+
+def test_contacts_split_by_what_was_hit():
+    # robot 0 hits a wall and later robot 1; robot 1 touches robot 0 twice (counted once); robot 2 never
+    s = end_state([True, True, True], [False, False, False])
+    rec = MetricsRecorder()
+    rec.observe(s, [Event(1.0, "contact_obstacle", 0)])
+    rec.observe(s, [Event(2.0, "contact_robot", 0, 1), Event(2.0, "arrival", 2)])
+    rec.observe(s, [Event(3.0, "contact_robot", 1, 0)])
+    m = rec.finish(s, None, {})
+    assert (m.collided, m.robot_contact, m.obstacle_contact) == (2, 2, 1)
 
 
 # ------------------------------------------------------------------ stall detector on a hand series
