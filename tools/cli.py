@@ -339,6 +339,18 @@ def cmd_summary(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rescore(args: argparse.Namespace) -> int:
+    from tools.sweep import rescore
+
+    filled, unrecorded, differ = rescore(Path(args.source), jobs=args.jobs, progress=not args.quiet)
+    print(f"{args.source}: filled the missing metrics of {filled} runs from their recordings"
+          + (f"; {unrecorded} runs have no recording" if unrecorded else ""))
+    if differ:
+        print(f"warning: the recomputed outcome differs from the CSV's for {len(differ)} runs: "
+              f"{', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''}", file=sys.stderr)
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     src = Path(args.source)
     if src.suffix == ".csv":
@@ -523,6 +535,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--across", default="beacon_delay_ms",
                    help="the parameter whose values are the columns (default beacon_delay_ms; e.g. loss)")
     p.set_defaults(func=cmd_summary)
+
+    p = sub.add_parser("rescore", help="fill a sweep CSV's missing metric columns from its runs' recordings")
+    p.add_argument("source", help="a sweep .csv")
+    p.add_argument("--jobs", type=_positive_int, help="runs at a time (default: every core)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_rescore)
 
     p = sub.add_parser("plot", help="PNGs from a sweep CSV, or the paths of a recorded run")
     p.add_argument("source", help="a sweep .csv or a run .mcap")

@@ -116,17 +116,27 @@ SWEEP_PANELS = (("success_rate", "success rate"), ("collided_fraction", "collide
                 ("deadlocked_fraction", "deadlocked fraction"))
 
 
+# each variant keeps its colour (tab10 index, by VARIANT_ORDER) and dash in every sweep figure
+VARIANT_DASHES = ("-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1)))
+
+
 def _sweep_axis_figure(rows: list[dict], x: str, xlabel: str, fixed: dict, title: str, out: Path) -> Path:
     """Three panels (SR, collided, deadlocked) against ``x``; one line per variant: the mean over seeds, and a
     band from the lowest to the highest seed."""
     import numpy as np
 
-    variants = sorted({r["variant"] for r in rows}, key=lambda v: (v != "full", v))
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
+    from tools.sweep import VARIANT_ORDER
+
+    order = {v: i for i, v in enumerate(VARIANT_ORDER)}
+    variants = sorted({r["variant"] for r in rows}, key=lambda v: (order.get(v, len(order)), v))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), sharex=True)
     cmap = plt.get_cmap("tab10")
     for col, (metric, label) in enumerate(SWEEP_PANELS):
         ax = axes[col]
-        for i, var in enumerate(variants):
+        for var in variants:
+            # one colour and dash per variant in every figure; dashes keep coinciding lines visible
+            i = order.get(var, len(order) + sorted(variants).index(var))
+            style = VARIANT_DASHES[i % len(VARIANT_DASHES)]
             sel = [r for r in rows if r["variant"] == var and all(r[k] == v for k, v in fixed.items())]
             xs = sorted({float(r[x]) for r in sel})
             if not xs:
@@ -135,15 +145,17 @@ def _sweep_axis_figure(rows: list[dict], x: str, xlabel: str, fixed: dict, title
             mean = np.array([np.mean(v) if v else np.nan for v in vals])
             lo = np.array([np.min(v) if v else np.nan for v in vals])
             hi = np.array([np.max(v) if v else np.nan for v in vals])
-            ax.plot(xs, mean, marker="o", color=cmap(i % 10), label=var, linewidth=1.6)
+            ax.plot(xs, mean, marker="o", markersize=4, color=cmap(i % 10), label=var, linewidth=1.6,
+                    linestyle=style)
             ax.fill_between(xs, lo, hi, color=cmap(i % 10), alpha=0.15, linewidth=0)
         ax.set_xlabel(xlabel)
         ax.set_title(label)
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="best")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="center right", title="variant", title_fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.91, 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

@@ -30,8 +30,10 @@ PARAMS = ("env", "agents", "spacing", "variant", "beacon_delay_ms", "resv_delay_
 METRICS = tuple(f.name for f in fields(RunMetrics))
 COLUMNS = ("run_id", *PARAMS, *(m for m in METRICS if m not in PARAMS), "collided_fraction", "deadlocked_fraction", "end_reason", "runner",
            "mcap", "run_wall_s")
-SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "path_length", "makespan",
-                   "min_separation")
+# tables and figures list the variants in the method's ablation order, then the baselines
+VARIANT_ORDER = ("full", "congestion", "bvc-lag", "bvc", "orca", "independent")
+SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "robot_contact", "obstacle_contact",
+                   "path_length", "makespan", "min_separation")
 
 
 @dataclass(frozen=True)
@@ -194,6 +196,8 @@ def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, p
     if record:
         folder.mkdir(parents=True, exist_ok=True)
     new_file = not out.exists() or out.stat().st_size == 0
+    if not new_file:
+        _upgrade_header(out)
     jobs = jobs or (1 if processes else (os.cpu_count() or 1))
     bar = tqdm(total=len(points), initial=len(points) - len(todo), unit="run", disable=not progress,
                file=sys.stderr, desc="sweep")
@@ -230,6 +234,76 @@ def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, p
                         keep(fut.result())
     bar.close()
     return read_rows(out), made
+
+
+def _header(path: Path) -> list[str]:
+    with open(path, newline="") as f:
+        return next(csv.reader(f), [])
+
+
+def _write_rows_atomically(path: Path, fieldnames: list[str], rows: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fieldnames, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def _upgrade_header(path: Path) -> None:
+    """A CSV written by a version with other columns is rewritten with today's (its rows keep every value; a
+    column it lacks stays empty; one it has that is gone now is kept at the end), so appending rows never
+    misaligns them."""
+    header = _header(path)
+    if header == list(COLUMNS):
+        return
+    read_rows(path)  # names a CSV that is not a sweep's
+    with open(path, newline="") as f:
+        raw = list(csv.DictReader(f))
+    _write_rows_atomically(path, [*COLUMNS, *(c for c in header if c not in COLUMNS)], raw)
+
+
+RESCORE_CHECK = ("arrived", "collided", "deadlocked", "success_rate")
+
+
+def rescore(path: Path, *, jobs: int | None = None, progress: bool = True) -> tuple[int, int, list[str]]:
+    """Fill the metric columns a sweep CSV lacks (written before those metrics existed) by recomputing each
+    run's metrics from its MCAP. Columns that have values are kept. Returns (rows filled, rows without a
+    recording, run ids whose recomputed outcome (arrived, collided, deadlocked, SR) differs from the CSV's)."""
+    from tqdm import tqdm
+
+    path = Path(path)
+    if not path.is_file():
+        raise VoronavError(f"{path}: no such sweep CSV")
+    _upgrade_header(path)
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        fieldnames, raw = list(reader.fieldnames or []), list(reader)
+    want = [i for i, r in enumerate(raw) if any(r.get(m, "") == "" for m in METRICS if m not in PARAMS)
+            and r.get("mcap")]
+    missing = sum(1 for r in raw if not r.get("mcap") or not Path(r["mcap"]).is_file())
+    want = [i for i in want if Path(raw[i]["mcap"]).is_file()]
+    differ: list[str] = []
+    bar = tqdm(total=len(want), unit="run", disable=not progress, file=sys.stderr, desc="rescore")
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs or os.cpu_count() or 1, mp_context=ctx) as pool:
+        for i, metrics in zip(want, pool.map(_metrics_of, [raw[i]["mcap"] for i in want])):
+            row = raw[i]
+            if any(row.get(m, "") != "" and _parse(row[m]) != _parse(str(metrics[m])) for m in RESCORE_CHECK):
+                differ.append(row["run_id"])
+            for m in METRICS:
+                if m not in PARAMS and row.get(m, "") == "":
+                    row[m] = "" if metrics[m] is None else metrics[m]
+            bar.update(1)
+    bar.close()
+    _write_rows_atomically(path, fieldnames, raw)
+    return len(want), missing, differ
+
+
+def _metrics_of(mcap: str) -> dict:
+    from tools.runfile import load_run, recompute_metrics
+
+    return recompute_metrics(load_run(mcap)).to_dict()
 
 
 def summarize(rows: list[dict]) -> list[dict]:
@@ -311,6 +385,11 @@ def markdown_table(rows: list[dict], across: str = "beacon_delay_ms") -> str:
         order.setdefault(label, None)
         cells[label, s[across]] = (f"{s['success_rate_mean']:.2f} ({s['collided_fraction_mean']:.2f}/"
                                    f"{s['deadlocked_fraction_mean']:.2f})")
+    def rank(label: tuple) -> tuple:
+        return tuple((VARIANT_ORDER.index(v) if p == "variant" and v in VARIANT_ORDER else len(VARIANT_ORDER),
+                      *_sort_key(v)) for p, v in zip(varying, label))
+    order = dict.fromkeys(sorted(order, key=rank))
+
     def fmt(v):
         return f"{v:g}" if isinstance(v, float) else (Path(v).stem if str(v).endswith(".toml") else str(v))
     unit = " ms" if across.endswith("_ms") else ""

@@ -68,6 +68,60 @@ def test_summary_over_seeds(sweep):
         assert s["success_rate_min"] == min(mine) and s["success_rate_max"] == max(mine)
 
 
+def _drop_columns(src: Path, dst: Path, gone: tuple[str, ...]) -> list[dict]:
+    """A copy of a sweep CSV as an older version wrote it: without the columns ``gone``."""
+    with open(src, newline="") as f:
+        rows = list(csv.DictReader(f))
+    header = [c for c in COLUMNS if c not in gone]
+    with open(dst, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=header, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
+GONE = ("robot_contact", "obstacle_contact")
+
+
+def test_an_older_csv_is_upgraded_then_appended(sweep, tmp_path):
+    out, _, _ = sweep
+    old = tmp_path / "old.csv"
+    rows = _drop_columns(out, old, GONE)
+    (tmp_path / "old").mkdir()
+    more = expand_grid(envs=[ROOM], agents=[], spacings=[], variants=["full"], delays=[0.0], losses=[0.0],
+                       seeds=[5])
+    got, made = run_sweep(more, old, jobs=1, progress=False, record=False)
+    assert made == 1 and len(got) == len(rows) + 1
+    with open(old, newline="") as f:
+        header = next(csv.reader(f))
+    assert tuple(header) == COLUMNS
+    by_id = {r["run_id"]: r for r in got}
+    for r in rows:  # every old value stays in its column; the columns it lacked are empty
+        mine = by_id[r["run_id"]]
+        assert all(mine[c] == _parse_like(r[c]) for c in COLUMNS if c not in GONE)
+        assert all(mine[c] is None for c in GONE)
+    assert by_id[more[0].run_id]["robot_contact"] == 0
+
+
+def _parse_like(text):
+    from tools.sweep import _parse
+    return _parse(text)
+
+
+def test_rescore_fills_missing_metrics_from_the_recordings(sweep, tmp_path, capsys):
+    out, _, _ = sweep
+    old = tmp_path / "old.csv"
+    rows = _drop_columns(out, old, GONE)
+    assert main(["rescore", str(old), "--jobs", "1", "--quiet"]) == 0
+    assert f"filled the missing metrics of {len(rows)} runs" in capsys.readouterr().out
+    truth = {r["run_id"]: r for r in read_rows(out)}
+    again = read_rows(old)
+    assert len(again) == len(rows)
+    for r in again:
+        assert all(r[c] == truth[r["run_id"]][c] for c in COLUMNS), r["run_id"]
+    assert any(r["robot_contact"] > 0 for r in again)  # plain bvc at 200 ms with 30 % loss collides
+
+
 def test_markdown_table_of_the_summary(sweep, capsys):
     out, rows, _ = sweep
     assert main(["summary", str(out), "--markdown"]) == 0
