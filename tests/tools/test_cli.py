@@ -88,3 +88,21 @@ def test_table_rows_json(capsys):
     assert full["success_rate"] == 1.0 and full["collided"] == 0
     assert any("ours / paper" in line for line in out)
     assert main(["table", "--inprocess", "--rows", "env9:4:5"]) == 2
+
+
+class _ClosedPipe:
+    """A stdout whose reader has gone away, as in `voronav scenario corridors env1 | head -1`."""
+
+    def write(self, text):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def flush(self):
+        raise BrokenPipeError(32, "Broken pipe")
+
+
+def test_a_closed_stdout_pipe_ends_quietly(monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setattr(sys, "stdout", _ClosedPipe())
+    assert main(["scenario", "corridors", "env1"]) == 0
+    assert "Traceback" not in capsys.readouterr().err
