@@ -13,7 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter  # noqa: E402
-from matplotlib.patches import Circle, Polygon as MplPolygon  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Circle, Patch, Polygon as MplPolygon  # noqa: E402
 
 from tools.plots import draw_map  # noqa: E402
 from world.errors import VoronavError  # noqa: E402
@@ -66,8 +67,9 @@ def animate_run(mcap: Path | str, out: Path | str, *, every: float = 0.5, fps: i
 
     xmin, ymin, xmax, ymax = sc.world.bounds
     w, h = xmax - xmin, ymax - ymin
-    scale = 9.0 / max(w, h)
-    fig, ax = plt.subplots(figsize=(max(3.0, w * scale), max(3.0, h * scale) + 0.4))
+    # the map fills 94 % of the width and 86 % of the height (the title above, the legend below)
+    fig_w = max(3.0, 9.0 * w / max(w, h))
+    fig, ax = plt.subplots(figsize=(fig_w, fig_w * 0.94 * (h / w) / 0.86))
     draw_map(ax, sc.world, corridors)
     corridor_patches = []
     for c in corridors:
@@ -89,7 +91,15 @@ def animate_run(mcap: Path | str, out: Path | str, *, every: float = 0.5, fps: i
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    title = ax.set_title("")
+    ax.set_xlabel("")
+    ax.set_ylabel("")
+    title = ax.set_title("", fontsize=9)
+    legend = [Patch(facecolor=c, edgecolor="black", linewidth=0.5, label=name) for name, c in STATUS_COLOURS.items()]
+    legend += [Patch(facecolor=CORRIDOR_COLOURS[k], alpha=0.6, label=name)
+               for k, name in ((0, "corridor free"), (1, "reserved forward"), (-1, "reserved backward"))]
+    legend.append(Line2D([], [], color="#7f7f7f", linewidth=0.8, label="buffered Voronoi cell"))
+    fig.legend(handles=legend, loc="lower center", ncol=3, fontsize=7, frameon=False)
+    fig.subplots_adjust(left=0.03, right=0.97, top=0.95, bottom=0.09)
     status_steps: dict[int, int] = {}
     steps_by_tick: dict[int, dict[int, int]] = {}
     for s in run.steps:
