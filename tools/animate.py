@@ -94,7 +94,8 @@ def animate_run(mcap: Path | str, out: Path | str, *, every: float = 0.5, fps: i
     ax.set_xlabel("")
     ax.set_ylabel("")
     title = ax.set_title("", fontsize=9)
-    legend = [Patch(facecolor=c, edgecolor="black", linewidth=0.5, label=name) for name, c in STATUS_COLOURS.items()]
+    legend = [Patch(facecolor=c, edgecolor="black", linewidth=0.5, label=name)
+              for name, c in STATUS_COLOURS.items()]
     legend += [Patch(facecolor=CORRIDOR_COLOURS[k], alpha=0.6, label=name)
                for k, name in ((0, "corridor free"), (1, "reserved forward"), (-1, "reserved backward"))]
     legend.append(Line2D([], [], color="#7f7f7f", linewidth=0.8, label="buffered Voronoi cell"))

@@ -32,8 +32,8 @@ COLUMNS = ("run_id", *PARAMS, *(m for m in METRICS if m not in PARAMS), "collide
            "mcap", "run_wall_s")
 # tables and figures list the variants in the method's ablation order, then the baselines
 VARIANT_ORDER = ("full", "congestion", "bvc-lag", "bvc", "orca", "independent")
-SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "robot_contact", "obstacle_contact",
-                   "path_length", "makespan", "min_separation")
+SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "robot_contact",
+                   "obstacle_contact", "path_length", "makespan", "min_separation")
 
 
 @dataclass(frozen=True)
@@ -269,7 +269,8 @@ RESCORE_CHECK = ("arrived", "collided", "deadlocked", "success_rate")
 def rescore(path: Path, *, jobs: int | None = None, progress: bool = True) -> tuple[int, int, list[str]]:
     """Fill the metric columns a sweep CSV lacks (written before those metrics existed) by recomputing each
     run's metrics from its MCAP. Columns that have values are kept. Returns (rows filled, rows without a
-    recording, run ids whose recomputed outcome (arrived, collided, deadlocked, SR) differs from the CSV's)."""
+    recording, run ids whose recomputed outcome (arrived, collided, deadlocked, SR) differs from the
+    CSV's)."""
     from tqdm import tqdm
 
     path = Path(path)
@@ -375,8 +376,8 @@ def markdown_table(rows: list[dict], across: str = "beacon_delay_ms") -> str:
     if one_delay:
         others.remove("resv_delay_ms")
     varying = [p for p in others if len({s[p] for s in summary}) > 1]
-    names = {"beacon_delay_ms": "delay ms" if one_delay else "beacon delay ms", "resv_delay_ms": "resv delay ms",
-             "jitter_ms": "jitter ms"}
+    names = {"beacon_delay_ms": "delay ms" if one_delay else "beacon delay ms",
+             "resv_delay_ms": "resv delay ms", "jitter_ms": "jitter ms"}
     xs = sorted({s[across] for s in summary}, key=_sort_key)
     order: dict[tuple, None] = {}
     cells: dict[tuple, str] = {}
@@ -396,7 +397,8 @@ def markdown_table(rows: list[dict], across: str = "beacon_delay_ms") -> str:
     head = [names.get(p, p) for p in varying] + [f"{fmt(x)}{unit}" for x in xs]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label in order:
-        lines.append("| " + " | ".join([fmt(v) for v in label] + [cells.get((label, x), "–") for x in xs]) + " |")
+        cols = [fmt(v) for v in label] + [cells.get((label, x), "–") for x in xs]
+        lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines)
 
 

@@ -8,8 +8,8 @@ Definitions, per agent at the end of a run:
   stalled (:class:`world.sim.StallDetector`) at the end. A robot that arrived is never deadlocked. A robot whose
   process died and that had not arrived counts here too (``died`` counts them separately).
 - **success** = arrived and not collided; SR = 1 - DF - CF with DF = deadlocked / N and CF = collided / N.
-- **robot_contact** / **obstacle_contact**: how many agents touched another robot / an obstacle (or the bounds)
-  at some time. They split ``collided`` by what was hit (an agent can count in both): the BVC's guarantee is
+- **robot_contact** / **obstacle_contact**: how many agents touched another robot / an obstacle (or the
+  bounds) at some time. They split ``collided`` by what was hit (an agent can count in both): the BVC's guarantee is
   about robots, the controller's clearance about obstacles.
 
 ``path_length`` is the mean odometer of the agents that arrived (collided or not), ``makespan`` the last arrival

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from shapely.geometry import box
 
 from agent.planner import Planner
 from world.corridors import detect_corridors
