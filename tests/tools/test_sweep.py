@@ -225,3 +225,15 @@ def test_animation_and_paths_picture(tmp_path, capsys):
     assert main(["plot", str(mcap), "-o", str(png)]) == 0
     assert png.read_bytes()[:4] == b"\x89PNG"
     assert main(["animate", str(mcap), "-o", str(tmp_path / "a.avi")]) == 2
+
+
+def test_readme_lag_table_is_the_committed_sweep():
+    """README's lag-study table is `voronav summary docs/lag-sweep.csv --markdown`, cell for cell."""
+    from tools.sweep import markdown_table
+
+    repo = Path(__file__).resolve().parents[2]
+    rows = read_rows(repo / "docs" / "lag-sweep.csv")
+    assert len(rows) == 270
+    table = markdown_table(rows)
+    assert table.splitlines()[0] == "| variant | loss | 0 ms | 100 ms | 200 ms | 500 ms | 1000 ms |"
+    assert table in (repo / "README.md").read_text()
