@@ -79,3 +79,22 @@ def test_a_whole_run_on_a_voronav_router(tmp_path):
     finally:
         kids.terminate(list(kids.procs), grace=5.0)
         kids.close()
+
+
+def test_sweep_as_fleets_of_processes_equals_in_process(tmp_path):
+    """`voronav sweep --processes` runs each point as a real fleet; its rows equal the in-process sweep's."""
+    from tools.sweep import read_rows
+
+    grid = ["--env", str(ROOM), "--variants", "full", "--delay", "100", "--loss", "0.2", "--seeds", "0",
+            "--quiet"]
+    procs = voronav("sweep", *grid, "--processes", "-o", str(tmp_path / "p.csv"))
+    assert procs.returncode == 0, procs.stdout + procs.stderr
+    inproc = voronav("sweep", *grid, "-o", str(tmp_path / "i.csv"))
+    assert inproc.returncode == 0, inproc.stdout + inproc.stderr
+    (p,), (i,) = read_rows(tmp_path / "p.csv"), read_rows(tmp_path / "i.csv")
+    assert p["runner"] == "processes" and i["runner"] == "inprocess"
+    assert p["messages_dropped"] > 0  # the lossy radio was in play
+    for key in ("success_rate", "arrived", "collided", "deadlocked", "path_length", "makespan", "min_separation",
+                "messages_delivered", "messages_dropped", "bookings_granted"):
+        assert p[key] == i[key], key
+    assert Path(p["mcap"]).is_file()
