@@ -155,16 +155,22 @@ def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> 
     return row
 
 
+def _read_csv(path: Path) -> tuple[list[str], list[dict]]:
+    """A sweep CSV's header and rows as text; VoronavError naming the columns a sweep's must have."""
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        header = list(reader.fieldnames or [])
+        missing = [c for c in ("run_id", *PARAMS) if c not in header]
+        if missing:
+            raise VoronavError(f"{path}: not a voronav sweep CSV (missing columns {missing})")
+        return header, list(reader)
+
+
 def read_rows(path: Path) -> list[dict]:
     """The rows of a sweep CSV (numbers parsed); [] when it does not exist."""
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in ("run_id", *PARAMS) if c not in (reader.fieldnames or [])]
-        if missing:
-            raise VoronavError(f"{path}: not a voronav sweep CSV (missing columns {missing})")
-        return [{k: _parse(v) for k, v in row.items()} for row in reader]
+    return [{k: _parse(v) for k, v in row.items()} for row in _read_csv(path)[1]]
 
 
 def _parse(text: str):
@@ -236,11 +242,6 @@ def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, p
     return read_rows(out), made
 
 
-def _header(path: Path) -> list[str]:
-    with open(path, newline="") as f:
-        return next(csv.reader(f), [])
-
-
 def _write_rows_atomically(path: Path, fieldnames: list[str], rows: list[dict]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as f:
@@ -250,17 +251,17 @@ def _write_rows_atomically(path: Path, fieldnames: list[str], rows: list[dict]) 
     os.replace(tmp, path)
 
 
+def _upgraded(header: list[str]) -> list[str]:
+    """Today's columns, then any an older version wrote that are gone now (kept, so no value is lost)."""
+    return [*COLUMNS, *(c for c in header if c not in COLUMNS)]
+
+
 def _upgrade_header(path: Path) -> None:
     """A CSV written by a version with other columns is rewritten with today's (its rows keep every value; a
-    column it lacks stays empty; one it has that is gone now is kept at the end), so appending rows never
-    misaligns them."""
-    header = _header(path)
-    if header == list(COLUMNS):
-        return
-    read_rows(path)  # names a CSV that is not a sweep's
-    with open(path, newline="") as f:
-        raw = list(csv.DictReader(f))
-    _write_rows_atomically(path, [*COLUMNS, *(c for c in header if c not in COLUMNS)], raw)
+    column it lacks stays empty), so appending rows never misaligns them."""
+    header, raw = _read_csv(path)
+    if header != list(COLUMNS):
+        _write_rows_atomically(path, _upgraded(header), raw)
 
 
 RESCORE_CHECK = ("arrived", "collided", "deadlocked", "success_rate")
@@ -276,14 +277,10 @@ def rescore(path: Path, *, jobs: int | None = None, progress: bool = True) -> tu
     path = Path(path)
     if not path.is_file():
         raise VoronavError(f"{path}: no such sweep CSV")
-    _upgrade_header(path)
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        fieldnames, raw = list(reader.fieldnames or []), list(reader)
-    want = [i for i, r in enumerate(raw) if any(r.get(m, "") == "" for m in METRICS if m not in PARAMS)
-            and r.get("mcap")]
-    missing = sum(1 for r in raw if not r.get("mcap") or not Path(r["mcap"]).is_file())
-    want = [i for i in want if Path(raw[i]["mcap"]).is_file()]
+    header, raw = _read_csv(path)
+    recorded = [bool(r.get("mcap")) and Path(r["mcap"]).is_file() for r in raw]
+    want = [i for i, r in enumerate(raw)
+            if recorded[i] and any(r.get(m, "") == "" for m in METRICS if m not in PARAMS)]
     differ: list[str] = []
     bar = tqdm(total=len(want), unit="run", disable=not progress, file=sys.stderr, desc="rescore")
     ctx = multiprocessing.get_context("spawn")
@@ -297,8 +294,8 @@ def rescore(path: Path, *, jobs: int | None = None, progress: bool = True) -> tu
                     row[m] = "" if metrics[m] is None else metrics[m]
             bar.update(1)
     bar.close()
-    _write_rows_atomically(path, fieldnames, raw)
-    return len(want), missing, differ
+    _write_rows_atomically(path, _upgraded(header), raw)
+    return len(want), recorded.count(False), differ
 
 
 def _metrics_of(mcap: str) -> dict:
@@ -379,24 +376,23 @@ def markdown_table(rows: list[dict], across: str = "beacon_delay_ms") -> str:
     names = {"beacon_delay_ms": "delay ms" if one_delay else "beacon delay ms",
              "resv_delay_ms": "resv delay ms", "jitter_ms": "jitter ms"}
     xs = sorted({s[across] for s in summary}, key=_sort_key)
-    order: dict[tuple, None] = {}
     cells: dict[tuple, str] = {}
     for s in summary:
-        label = tuple(s[p] for p in varying)
-        order.setdefault(label, None)
-        cells[label, s[across]] = (f"{s['success_rate_mean']:.2f} ({s['collided_fraction_mean']:.2f}/"
-                                   f"{s['deadlocked_fraction_mean']:.2f})")
+        cells[tuple(s[p] for p in varying), s[across]] = (f"{s['success_rate_mean']:.2f} "
+                                                         f"({s['collided_fraction_mean']:.2f}/"
+                                                         f"{s['deadlocked_fraction_mean']:.2f})")
+
     def rank(label: tuple) -> tuple:
         return tuple((VARIANT_ORDER.index(v) if p == "variant" and v in VARIANT_ORDER else len(VARIANT_ORDER),
                       *_sort_key(v)) for p, v in zip(varying, label))
-    order = dict.fromkeys(sorted(order, key=rank))
+    labels = sorted({label for label, _ in cells}, key=rank)
 
     def fmt(v):
         return f"{v:g}" if isinstance(v, float) else (Path(v).stem if str(v).endswith(".toml") else str(v))
     unit = " ms" if across.endswith("_ms") else ""
     head = [names.get(p, p) for p in varying] + [f"{fmt(x)}{unit}" for x in xs]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for label in order:
+    for label in labels:
         cols = [fmt(v) for v in label] + [cells.get((label, x), "–") for x in xs]
         lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines)

@@ -10,7 +10,7 @@ import pytest
 from tools.cli import main
 from tools.inprocess import run_inprocess
 from tools.runfile import load_run, recompute_metrics, table
-from tools.sweep import COLUMNS, expand_grid, read_rows, run_sweep, summarize
+from tools.sweep import COLUMNS, _parse, expand_grid, read_rows, run_sweep, summarize
 from world.corridors import detect_corridors
 from world.errors import VoronavError
 from world.recording import RunRecorder
@@ -98,14 +98,9 @@ def test_an_older_csv_is_upgraded_then_appended(sweep, tmp_path):
     by_id = {r["run_id"]: r for r in got}
     for r in rows:  # every old value stays in its column; the columns it lacked are empty
         mine = by_id[r["run_id"]]
-        assert all(mine[c] == _parse_like(r[c]) for c in COLUMNS if c not in GONE)
+        assert all(mine[c] == _parse(r[c]) for c in COLUMNS if c not in GONE)
         assert all(mine[c] is None for c in GONE)
     assert by_id[more[0].run_id]["robot_contact"] == 0
-
-
-def _parse_like(text):
-    from tools.sweep import _parse
-    return _parse(text)
 
 
 def test_rescore_fills_missing_metrics_from_the_recordings(sweep, tmp_path, capsys):
