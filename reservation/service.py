@@ -98,7 +98,7 @@ class ReservationService:
             return
         try:
             robot = self.keys.robot_of(str(sample.key_expr))
-        except Exception:
+        except KeyExprError:
             self.inbox.drop("liveliness")
             return
         with self.lock:

@@ -25,7 +25,7 @@ from typing import Callable
 import zenoh
 
 from world.bus import BusError, open_session, zenoh_config
-from world.keys import Keys, check_run_id
+from world.keys import KeyExprError, Keys, check_run_id
 from world.messages import Progress, decode
 from world.scenario import Scenario, scenario_to_dict
 
@@ -206,7 +206,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         if sample.kind == zenoh.SampleKind.PUT:
             try:
                 live.add(keys.robot_of(str(sample.key_expr)))
-            except Exception:
+            except KeyExprError:
                 return
             if len(live) == n and not live_at:
                 live_at.append(time.monotonic())

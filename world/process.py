@@ -28,7 +28,7 @@ import zenoh
 from world.bus import Inbox, open_session
 from world.corridors import detect_corridors
 from world.fleet import Deliveries, FleetSim
-from world.keys import Keys, cell_size_for
+from world.keys import KeyExprError, Keys, cell_size_for
 from world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, decode,
                             encode)
 from world.recording import scene_every
@@ -109,7 +109,7 @@ class WorldShell:
             return
         try:
             robot = self.keys.robot_of(str(sample.key_expr))
-        except Exception:
+        except KeyExprError:
             robot = -1
         if robot != step.robot or robot not in self.ids:
             self.inbox.drop("step from the wrong key")
@@ -122,7 +122,7 @@ class WorldShell:
     def _on_agent_alive(self, sample: zenoh.Sample) -> None:
         try:
             robot = self.keys.robot_of(str(sample.key_expr))
-        except Exception:
+        except KeyExprError:
             self.inbox.drop("liveliness")
             return
         with self.cond:
