@@ -18,9 +18,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agent.bvc import HalfPlanes, furthest_inside_along_path, max_step_inside
-from agent.planner import Path
-from world.scenario import RobotSpec
+from voronav.agent.bvc import HalfPlanes, furthest_inside_along_path, max_step_inside
+from voronav.agent.planner import Path
+from voronav.world.scenario import RobotSpec
 
 _OMEGA_EPS = 1e-9  # rad/s: below this the arc formulas divide by ~0; use the straight-line limit
 _TANGENT_MAX_TURN = 1.0  # rad per tick: up to here the tangent triangle bounds the arc (see _arc_probe_points)

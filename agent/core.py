@@ -22,20 +22,20 @@ from dataclasses import dataclass, field
 import numpy as np
 from shapely.geometry import Point
 
-from agent.bvc import HalfPlanes, buffered_voronoi_cell, furthest_inside_along_path
-from agent.congestion import CongestionParams, Neighbours, choose, congestion_terms, positions_at, sample_times
-from agent.control import ControllerParams, UnicycleLimits, track
-from agent.corridor_client import CorridorClient, CorridorParams
-from agent.lattice import Lattice
-from agent.orca import (ORCAObstacles, ORCAParams, map_obstacles, orca_velocity, preferred_velocity,
+from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell, furthest_inside_along_path
+from voronav.agent.congestion import CongestionParams, Neighbours, choose, congestion_terms, positions_at, sample_times
+from voronav.agent.control import ControllerParams, UnicycleLimits, track
+from voronav.agent.corridor_client import CorridorClient, CorridorParams
+from voronav.agent.lattice import Lattice
+from voronav.agent.orca import (ORCAObstacles, ORCAParams, map_obstacles, orca_velocity, preferred_velocity,
                         unicycle_from_velocity)
-from agent.planner import CostToGo, Path, Planner
-from world.corridors import Corridor
-from world.errors import PlanningError
-from world.geometry import ClearanceGrid
-from world.messages import (ARRIVED, DRIVING, STOPPED, WAITING, Beacon, Command, ReservationReply, ReservationRequest,
+from voronav.agent.planner import CostToGo, Path, Planner
+from voronav.world.corridors import Corridor
+from voronav.world.errors import PlanningError
+from voronav.world.geometry import ClearanceGrid
+from voronav.world.messages import (ARRIVED, DRIVING, STOPPED, WAITING, Beacon, Command, ReservationReply, ReservationRequest,
                             RobotState)
-from world.scenario import VARIANTS, AgentSpec, Scenario
+from voronav.world.scenario import VARIANTS, AgentSpec, Scenario
 
 
 

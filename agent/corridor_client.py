@@ -15,9 +15,9 @@ import numpy as np
 import shapely
 from shapely.geometry import Point
 
-from agent.planner import Path
-from world.corridors import Corridor
-from world.messages import (BACKWARD, BOOK, DENIED, ERROR, EXTEND, FORWARD, GRANTED, RELEASE, ReservationReply,
+from voronav.agent.planner import Path
+from voronav.world.corridors import Corridor
+from voronav.world.messages import (BACKWARD, BOOK, DENIED, ERROR, EXTEND, FORWARD, GRANTED, RELEASE, ReservationReply,
                             ReservationRequest)
 
 

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 from scipy.sparse import csr_matrix
 
-from agent.primitives import NUM_HEADINGS, PrimitiveSet, heading_angles, nearest_heading
-from world.errors import PlanningError
-from world.geometry import ClearanceGrid, WorldMap
+from voronav.agent.primitives import NUM_HEADINGS, PrimitiveSet, heading_angles, nearest_heading
+from voronav.world.errors import PlanningError
+from voronav.world.geometry import ClearanceGrid, WorldMap
 
 LATTICE_FORMAT_VERSION = 1
 _ARRAYS = ("valid", "fwd_indptr", "fwd_indices", "fwd_cost", "fwd_prim",

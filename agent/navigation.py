@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from agent.lattice import Lattice, build_lattice
-from agent.planner import Planner
-from agent.primitives import primitive_set
-from world.errors import PlanningError, ScenarioError
-from world.scenario import Scenario
+from voronav.agent.lattice import Lattice, build_lattice
+from voronav.agent.planner import Planner
+from voronav.agent.primitives import primitive_set
+from voronav.world.errors import PlanningError, ScenarioError
+from voronav.world.scenario import Scenario
 
 
 def scenario_lattice(scenario: Scenario, *, resolution: float | None = None, use_cache: bool = True,

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.control import UnicycleLimits, _clearance_speed, wrap_angle
+from voronav.agent.control import UnicycleLimits, _clearance_speed, wrap_angle
 
 Vertices = Sequence[tuple[float, float]]
 _INSTALL_HINT = "the orca variant needs the optional pyrvo bindings: pip install 'voronav[orca]'"

@@ -17,9 +17,9 @@ import shapely
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from agent.lattice import Lattice
-from agent.primitives import NUM_HEADINGS
-from world.errors import PlanningError
+from voronav.agent.lattice import Lattice
+from voronav.agent.primitives import NUM_HEADINGS
+from voronav.world.errors import PlanningError
 
 
 @dataclass(frozen=True)

@@ -70,7 +70,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from world.errors import PrimitiveError
+from voronav.world.errors import PrimitiveError
 
 NUM_HEADINGS = 16
 FORMAT_TAG = "voronav-primitives"

@@ -19,14 +19,14 @@ import time
 
 import zenoh
 
-from agent.core import AgentConfig, AgentCore
-from agent.navigation import scenario_lattice
-from agent.stepper import AgentStepper
-from world.bus import BusError, Inbox, get_json, open_session
-from world.corridors import detect_corridors
-from world.keys import Keys, cells_in_disk
-from world.messages import Beacon, MessageError, Tick, decode_cell_batch_for, encode
-from world.scenario import scenario_from_dict
+from voronav.agent.core import AgentConfig, AgentCore
+from voronav.agent.navigation import scenario_lattice
+from voronav.agent.stepper import AgentStepper
+from voronav.world.bus import BusError, Inbox, get_json, open_session
+from voronav.world.corridors import detect_corridors
+from voronav.world.keys import Keys, cells_in_disk
+from voronav.world.messages import Beacon, MessageError, Tick, decode_cell_batch_for, encode
+from voronav.world.scenario import scenario_from_dict
 
 BATCH_WAIT = 10.0  # lockstep: longest wait for a tick's cell batches before answering without them (s)
 

@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.lattice import Lattice
-from agent.primitives import NUM_HEADINGS
-from world.errors import PlanningError
+from voronav.agent.lattice import Lattice
+from voronav.agent.primitives import NUM_HEADINGS
+from voronav.world.errors import PlanningError
 
 __all__ = ["SearchResult", "ara_star", "astar", "euclidean_heuristic", "path_cost"]
 

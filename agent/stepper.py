@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from agent.bvc import cell_polygon
-from agent.core import AgentCore, Observation
-from world.messages import ARRIVED, DRIVING, WAITING, Beacon, StepReply, Tick
+from voronav.agent.bvc import cell_polygon
+from voronav.agent.core import AgentCore, Observation
+from voronav.world.messages import ARRIVED, DRIVING, WAITING, Beacon, StepReply, Tick
 
 MAX_PATH_POINTS = 400  # a chosen path is sent decimated to at most this many points
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import json
 
-from reservation.table import ReservationTable
-from world.messages import ReplyBatch, RequestBatch
+from voronav.reservation.table import ReservationTable
+from voronav.world.messages import ReplyBatch, RequestBatch
 
 
 def handle_batch(table: ReservationTable, batch: RequestBatch) -> ReplyBatch:

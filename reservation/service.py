@@ -20,13 +20,13 @@ import time
 
 import zenoh
 
-from reservation.batch import handle_batch
-from reservation.table import ReservationError, ReservationTable
-from world.bus import BusError, Inbox, get_json, open_session
-from world.corridors import detect_corridors
-from world.keys import KeyExprError, Keys
-from world.messages import MessageError, ReservationRequest, RequestBatch, decode, encode
-from world.scenario import scenario_from_dict
+from voronav.reservation.batch import handle_batch
+from voronav.reservation.table import ReservationError, ReservationTable
+from voronav.world.bus import BusError, Inbox, get_json, open_session
+from voronav.world.corridors import detect_corridors
+from voronav.world.keys import KeyExprError, Keys
+from voronav.world.messages import MessageError, ReservationRequest, RequestBatch, decode, encode
+from voronav.world.scenario import scenario_from_dict
 
 
 class ReservationService:

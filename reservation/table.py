@@ -24,8 +24,8 @@ from dataclasses import astuple, dataclass
 from numbers import Real
 from typing import Any, Iterable
 
-from world.errors import VoronavError
-from world.messages import (
+from voronav.world.errors import VoronavError
+from voronav.world.messages import (
     BACKWARD,
     BOOK,
     DENIED,

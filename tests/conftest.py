@@ -21,17 +21,17 @@ def _private_cache(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def env1_lattice(_private_cache):
-    from agent.lattice import build_lattice
-    from agent.primitives import primitive_set
-    from world.environments import env1_map
+    from voronav.agent.lattice import build_lattice
+    from voronav.agent.primitives import primitive_set
+    from voronav.world.environments import env1_map
 
     return build_lattice(env1_map(), primitive_set(), 0.3, 0.05)
 
 
 @pytest.fixture(scope="session")
 def env2_lattice(_private_cache):
-    from agent.lattice import build_lattice
-    from agent.primitives import primitive_set
-    from world.environments import env2_map
+    from voronav.agent.lattice import build_lattice
+    from voronav.agent.primitives import primitive_set
+    from voronav.world.environments import env2_map
 
     return build_lattice(env2_map(), primitive_set(), 0.3, 0.05)

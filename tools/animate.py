@@ -16,8 +16,8 @@ from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter  # no
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle, Patch, Polygon as MplPolygon  # noqa: E402
 
-from tools.plots import draw_map  # noqa: E402
-from world.errors import VoronavError  # noqa: E402
+from voronav.tools.plots import draw_map  # noqa: E402
+from voronav.world.errors import VoronavError  # noqa: E402
 
 STATUS_COLOURS = {"driving": "#3373ff", "waiting": "#ffbf00", "arrived": "#2ca02c", "collided": "#d62728",
                   "dead": "#555555"}
@@ -44,8 +44,8 @@ def _bvc_frames(mcap: Path) -> list[tuple[float, dict[int, list]]]:
 def animate_run(mcap: Path | str, out: Path | str, *, every: float = 0.5, fps: int = 10,
                 progress=None) -> Path:
     """Write an animation of the run: one frame per ``every`` sim seconds, ``fps`` frames per second."""
-    from tools.runfile import load_run
-    from world.corridors import detect_corridors
+    from voronav.tools.runfile import load_run
+    from voronav.world.corridors import detect_corridors
 
     mcap, out = Path(mcap), Path(out)
     suffix = out.suffix.lower()

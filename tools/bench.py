@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.lattice import build_lattice
-from agent.planner import Planner
-from agent.primitives import primitive_set
-from world.scenario import load_scenario
+from voronav.agent.lattice import build_lattice
+from voronav.agent.planner import Planner
+from voronav.agent.primitives import primitive_set
+from voronav.world.scenario import load_scenario
 
 
 def _median(xs: list[float]) -> float:
@@ -30,7 +30,7 @@ def _peak_rss_mb() -> float:
 def bench_planner(scenario_spec: str = "env1", *, resolution: float | None = None, runs: int = 5,
                   ara_queries: int = 3, progress=None) -> dict:
     """Lattice build (cold, cached), cost-to-go, path extraction, successor lookup and ARA* timings (medians)."""
-    from agent.search import ara_star
+    from voronav.agent.search import ara_star
 
     scenario = load_scenario(scenario_spec)
     robot, pl = scenario.robot, scenario.planner
@@ -225,7 +225,7 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
     ``progress`` gets one line per count (and one every 30 s of a run)."""
     import shutil
 
-    from tools.orchestrator import FleetOptions, run_fleet
+    from voronav.tools.orchestrator import FleetOptions, run_fleet
 
     say = progress or (lambda msg: None)
     keep = workdir is not None

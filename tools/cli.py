@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from world.errors import VoronavError
+from voronav.world.errors import VoronavError
 
 VARIANT_CHOICES = ("independent", "bvc", "bvc-lag", "congestion", "full", "orca")  # world.scenario.VARIANTS
 
@@ -53,9 +53,9 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_scenario_show(args: argparse.Namespace) -> int:
-    from tools.plots import scenario_figure
-    from world.corridors import detect_corridors
-    from world.scenario import load_scenario
+    from voronav.tools.plots import scenario_figure
+    from voronav.world.corridors import detect_corridors
+    from voronav.world.scenario import load_scenario
 
     sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
     corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
@@ -67,8 +67,8 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario_corridors(args: argparse.Namespace) -> int:
-    from world.corridors import detect_corridors
-    from world.scenario import load_scenario
+    from voronav.world.corridors import detect_corridors
+    from voronav.world.scenario import load_scenario
 
     sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
     corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
@@ -84,8 +84,8 @@ def cmd_scenario_corridors(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario_check(args: argparse.Namespace) -> int:
-    from agent.navigation import check_reachable, scenario_lattice
-    from world.scenario import load_scenario
+    from voronav.agent.navigation import check_reachable, scenario_lattice
+    from voronav.world.scenario import load_scenario
 
     sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
     lattice = scenario_lattice(sc)
@@ -96,7 +96,7 @@ def cmd_scenario_check(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_planner(args: argparse.Namespace) -> int:
-    from tools.bench import bench_planner, format_planner
+    from voronav.tools.bench import bench_planner, format_planner
 
     progress = None if args.json else (lambda msg: print(f"  .. {msg}", file=sys.stderr, flush=True))
     result = bench_planner(args.scenario, resolution=args.resolution, runs=args.runs, ara_queries=args.ara_queries,
@@ -119,7 +119,7 @@ def _agent_counts(text: str) -> list[int]:
 
 def cmd_bench_runtime(args: argparse.Namespace) -> int:
     """``voronav bench runtime``: one fleet run per agent count; the table, JSON on the last line."""
-    from tools.bench import bench_runtime, format_runtime
+    from voronav.tools.bench import bench_runtime, format_runtime
 
     def progress(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
@@ -177,7 +177,7 @@ def _resolve_scenario(args: argparse.Namespace):
     """The scenario named on the command line, with every override applied."""
     from dataclasses import replace
 
-    from world.scenario import load_scenario
+    from voronav.world.scenario import load_scenario
 
     sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing,
                        variant=getattr(args, "variant", None), seed=getattr(args, "seed", None))
@@ -208,7 +208,7 @@ def _install_stop() -> "threading.Event":
 def _finish_run(sc, m: dict, mcap: Path | None, args: argparse.Namespace, how: str) -> int:
     """Print the summary, write the trajectories PNG next to the MCAP, JSON on the last line."""
     if mcap is not None and mcap.exists():
-        from tools.plots import run_figure
+        from voronav.tools.plots import run_figure
 
         png = run_figure(mcap, mcap.with_suffix(".png"))
         m["png"] = str(png)
@@ -222,18 +222,18 @@ def _finish_run(sc, m: dict, mcap: Path | None, args: argparse.Namespace, how: s
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from tools.progress import RunProgress
+    from voronav.tools.progress import RunProgress
 
     sc = _resolve_scenario(args)
     if args.inprocess:
-        from tools.inprocess import run_recorded
+        from voronav.tools.inprocess import run_recorded
 
         mcap = Path(args.output) if args.output else Path("runs") / f"{sc.name}-{len(sc.agents)}-inprocess.mcap"
         with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
             _, m = run_recorded(sc, mcap, progress=bar.update)
         return _finish_run(sc, m, mcap, args, "in-process")
 
-    from tools.orchestrator import FleetOptions, run_fleet
+    from voronav.tools.orchestrator import FleetOptions, run_fleet
 
     opts = FleetOptions(mode=args.mode, mcap=Path(args.output) if args.output else None, connect=args.connect,
                         run=args.run)
@@ -252,8 +252,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_world(args: argparse.Namespace) -> int:
-    from world.process import WorldOptions, run_world
-    from world.scenario import scenario_from_dict
+    from voronav.world.process import WorldOptions, run_world
+    from voronav.world.scenario import scenario_from_dict
 
     if args.resolved:
         try:
@@ -274,7 +274,7 @@ def cmd_world(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agent.process import run_agent
+    from voronav.agent.process import run_agent
 
     stop = _install_stop()
     return run_agent(args.id, args.run, args.connect, timeout=args.timeout, stop=stop,
@@ -282,7 +282,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
 
 def cmd_reservation(args: argparse.Namespace) -> int:
-    from reservation.service import serve
+    from voronav.reservation.service import serve
 
     stop = _install_stop()
     return serve(args.run, args.connect, stop=stop, timeout=args.timeout, log=lambda m: print(m, flush=True))
@@ -301,7 +301,7 @@ def _csv_list(conv, name: str):
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from tools.sweep import expand_grid, format_summary, run_sweep, write_summary
+    from voronav.tools.sweep import expand_grid, format_summary, run_sweep, write_summary
 
     points = expand_grid(envs=args.env, agents=args.agents, spacings=args.spacing, variants=args.variants,
                          delays=args.delay, beacon_delays=args.beacon_delay, resv_delays=args.resv_delay,
@@ -324,7 +324,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_summary(args: argparse.Namespace) -> int:
-    from tools.sweep import format_summary, markdown_table, read_rows, write_summary
+    from voronav.tools.sweep import format_summary, markdown_table, read_rows, write_summary
 
     src = Path(args.source)
     if not src.is_file():
@@ -340,7 +340,7 @@ def cmd_summary(args: argparse.Namespace) -> int:
 
 
 def cmd_rescore(args: argparse.Namespace) -> int:
-    from tools.sweep import rescore
+    from voronav.tools.sweep import rescore
 
     filled, unrecorded, differ = rescore(Path(args.source), jobs=args.jobs, progress=not args.quiet)
     print(f"{args.source}: filled the missing metrics of {filled} runs from their recordings"
@@ -354,14 +354,14 @@ def cmd_rescore(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     src = Path(args.source)
     if src.suffix == ".csv":
-        from tools.plots import sweep_figures
+        from voronav.tools.plots import sweep_figures
 
         prefix = Path(args.output) if args.output else src.with_suffix("")
         for path in sweep_figures(src, prefix):
             print(f"wrote {path}")
         return 0
     if src.suffix == ".mcap":
-        from tools.plots import run_figure
+        from voronav.tools.plots import run_figure
 
         out = run_figure(src, Path(args.output) if args.output else src.with_suffix(".png"))
         print(f"wrote {out}")
@@ -370,7 +370,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    from tools.animate import animate_run
+    from voronav.tools.animate import animate_run
     from tqdm import tqdm
 
     bar = tqdm(unit="frame", disable=args.quiet, file=sys.stderr, desc="animate")
@@ -388,7 +388,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import zenoh
 
-    from world.bus import BusError, zenoh_config
+    from voronav.world.bus import BusError, zenoh_config
 
     stop = _install_stop()
     try:
@@ -405,7 +405,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from tools.runfile import load_run, recompute_metrics, table
+    from voronav.tools.runfile import load_run, recompute_metrics, table
 
     run = load_run(args.mcap)
     if args.csv:
@@ -428,7 +428,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
-    from tools.table import format_table, run_table
+    from voronav.tools.table import format_table, run_table
 
     rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.quiet,
                      processes=not args.inprocess, folder=Path(args.output))

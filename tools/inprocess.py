@@ -16,18 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.core import AgentConfig, AgentCore
-from agent.navigation import check_reachable, scenario_lattice
-from agent.stepper import AgentStepper
-from reservation.batch import handle_batch
-from reservation.table import ReservationTable
-from world.corridors import detect_corridors
-from world.fleet import FleetSim, Sink
-from world.messages import RequestBatch, StepReply
-from world.metrics import RunMetrics
-from world.recording import scene_every
-from world.scenario import Scenario
-from world.sim import Event
+from voronav.agent.core import AgentConfig, AgentCore
+from voronav.agent.navigation import check_reachable, scenario_lattice
+from voronav.agent.stepper import AgentStepper
+from voronav.reservation.batch import handle_batch
+from voronav.reservation.table import ReservationTable
+from voronav.world.corridors import detect_corridors
+from voronav.world.fleet import FleetSim, Sink
+from voronav.world.messages import RequestBatch, StepReply
+from voronav.world.metrics import RunMetrics
+from voronav.world.recording import scene_every
+from voronav.world.scenario import Scenario
+from voronav.world.sim import Event
 
 
 @dataclass
@@ -88,7 +88,7 @@ def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None,
                  progress=None) -> tuple[RunResult | None, dict]:
     """``run_inprocess`` recorded to ``mcap``; (the result, the summary written to the file). The file is
     finished even when the run raises (the result is then None and the exception propagates)."""
-    from world.recording import RunRecorder
+    from voronav.world.recording import RunRecorder
 
     corridors = detect_corridors(scenario.world, scenario.robot.radius, margin=scenario.planner.margin)
     recorder = RunRecorder(mcap, scenario, corridors, meta={"variant": scenario.planner.variant,

@@ -24,10 +24,10 @@ from typing import Callable
 
 import zenoh
 
-from world.bus import BusError, open_session, zenoh_config
-from world.keys import KeyExprError, Keys, check_run_id
-from world.messages import Progress, decode
-from world.scenario import Scenario, scenario_to_dict
+from voronav.world.bus import BusError, open_session, zenoh_config
+from voronav.world.keys import KeyExprError, Keys, check_run_id
+from voronav.world.messages import Progress, decode
+from voronav.world.scenario import Scenario, scenario_to_dict
 
 GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
 MEMORY_EVERY = 2.0  # s between samples of the agent processes' memory
@@ -124,7 +124,7 @@ class Children:
     def spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         out = open(self.logs / f"{name}.log", "wb")
         self._files.append(out)
-        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], stdout=out, stderr=subprocess.STDOUT,
+        proc = subprocess.Popen([sys.executable, "-m", "voronav", *args], stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=child_env(), start_new_session=True,
                                 cwd=str(Path(__file__).resolve().parent.parent))
         self.procs[name] = proc
@@ -164,7 +164,7 @@ class Children:
 def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progress], None] | None = None,
               log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> FleetRun:
     """Run ``sc`` as processes (see the module docstring)."""
-    from agent.navigation import check_reachable, scenario_lattice
+    from voronav.agent.navigation import check_reachable, scenario_lattice
 
     check_reachable(sc, scenario_lattice(sc))  # also warms the lattice cache for the agents
     run = check_run_id(opts.run) if opts.run else default_run_id(sc)

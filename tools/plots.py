@@ -10,8 +10,8 @@ matplotlib.use("Agg")  # files only; no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Polygon as MplPolygon  # noqa: E402
 
-from world.corridors import Corridor  # noqa: E402
-from world.geometry import WorldMap  # noqa: E402
+from voronav.world.corridors import Corridor  # noqa: E402
+from voronav.world.geometry import WorldMap  # noqa: E402
 
 OBSTACLE_COLOUR = "#5b6770"
 CORRIDOR_COLOUR = "#f2a541"
@@ -98,8 +98,8 @@ def trajectory_figure(world: WorldMap, corridors: tuple[Corridor, ...], poses, r
 
 def run_figure(mcap: Path | str, out: Path | str) -> Path:
     """The trajectories PNG of a recorded run (its MCAP file alone)."""
-    from tools.runfile import load_run
-    from world.corridors import detect_corridors
+    from voronav.tools.runfile import load_run
+    from voronav.world.corridors import detect_corridors
 
     run = load_run(mcap)
     sc = run.scenario
@@ -125,7 +125,7 @@ def _sweep_axis_figure(rows: list[dict], x: str, xlabel: str, fixed: dict, title
     band from the lowest to the highest seed."""
     import numpy as np
 
-    from tools.sweep import VARIANT_ORDER
+    from voronav.tools.sweep import VARIANT_ORDER
 
     order = {v: i for i, v in enumerate(VARIANT_ORDER)}
     variants = sorted({r["variant"] for r in rows}, key=lambda v: (order.get(v, len(order)), v))
@@ -166,8 +166,8 @@ def _sweep_axis_figure(rows: list[dict], x: str, xlabel: str, fixed: dict, title
 def sweep_figures(csv_path: Path | str, out_prefix: Path | str) -> list[Path]:
     """PNGs from a sweep's CSV: SR, collided and deadlocked fractions against delay (one figure per loss value)
     and against loss (one per delay value), one line per variant, the band spanning the seeds."""
-    from tools.sweep import read_rows
-    from world.errors import VoronavError
+    from voronav.tools.sweep import read_rows
+    from voronav.world.errors import VoronavError
 
     rows = read_rows(Path(csv_path))
     if not rows:

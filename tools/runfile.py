@@ -19,11 +19,11 @@ import msgpack
 import numpy as np
 from mcap.reader import make_reader
 
-from world.errors import VoronavError
-from world.metrics import MetricsRecorder, RunMetrics
-from world.recording import BEACONS, EVENTS, PATH, REPLIES, REQUESTS, STATE, STEP, SUMMARY
-from world.scenario import Scenario, scenario_from_dict
-from world.sim import Event, StallDetector, WorldState
+from voronav.world.errors import VoronavError
+from voronav.world.metrics import MetricsRecorder, RunMetrics
+from voronav.world.recording import BEACONS, EVENTS, PATH, REPLIES, REQUESTS, STATE, STEP, SUMMARY
+from voronav.world.scenario import Scenario, scenario_from_dict
+from voronav.world.sim import Event, StallDetector, WorldState
 
 _STATE_ARRAYS = ("x", "y", "theta", "v", "omega", "radius", "arrived", "collided", "alive", "odometer",
                  "arrival_time", "touching_obstacle")

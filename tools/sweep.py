@@ -22,9 +22,9 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from world.errors import VoronavError
-from world.metrics import RunMetrics
-from world.scenario import VARIANTS, Scenario, load_scenario
+from voronav.world.errors import VoronavError
+from voronav.world.metrics import RunMetrics
+from voronav.world.scenario import VARIANTS, Scenario, load_scenario
 
 PARAMS = ("env", "agents", "spacing", "variant", "beacon_delay_ms", "resv_delay_ms", "jitter_ms", "loss", "seed")
 METRICS = tuple(f.name for f in fields(RunMetrics))
@@ -129,7 +129,7 @@ def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> 
     sc = point.scenario()
     mcap = Path(folder) / f"{point.run_id}.mcap" if record else None
     if processes:
-        from tools.orchestrator import FleetOptions, run_fleet
+        from voronav.tools.orchestrator import FleetOptions, run_fleet
 
         fr = run_fleet(sc, FleetOptions(mcap=mcap or Path(folder) / f"{point.run_id}.mcap"))
         if not fr.summary.get("ok"):
@@ -138,7 +138,7 @@ def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> 
         end, runner = fr.summary.get("end_reason", ""), "processes"
         mcap = Path(fr.summary["mcap"])
     else:
-        from tools.inprocess import run_inprocess, run_recorded
+        from voronav.tools.inprocess import run_inprocess, run_recorded
 
         if mcap is not None:
             result, _ = run_recorded(sc, mcap, meta={"run": point.run_id})
@@ -299,7 +299,7 @@ def rescore(path: Path, *, jobs: int | None = None, progress: bool = True) -> tu
 
 
 def _metrics_of(mcap: str) -> dict:
-    from tools.runfile import load_run, recompute_metrics
+    from voronav.tools.runfile import load_run, recompute_metrics
 
     return recompute_metrics(load_run(mcap)).to_dict()
 

@@ -9,8 +9,8 @@ from pathlib import Path
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
-from world.errors import VoronavError
-from world.scenario import VARIANTS
+from voronav.world.errors import VoronavError
+from voronav.world.scenario import VARIANTS
 
 
 @dataclass(frozen=True)
@@ -113,8 +113,8 @@ def _parse_rows(only: str | None) -> list[PaperRow]:
 
 
 def _one_run(env: str, spacing: float, agents: int, variant: str) -> dict:
-    from tools.inprocess import run_inprocess
-    from world.scenario import load_scenario
+    from voronav.tools.inprocess import run_inprocess
+    from voronav.world.scenario import load_scenario
 
     result = run_inprocess(load_scenario(env, agents=agents, spacing=spacing), variant=variant)
     return result.metrics.to_dict()
@@ -122,8 +122,8 @@ def _one_run(env: str, spacing: float, agents: int, variant: str) -> dict:
 
 def _one_fleet(env: str, spacing: float, agents: int, variant: str, folder: Path) -> dict:
     """One run as a fleet of processes (world, reservation service, one process per robot)."""
-    from tools.orchestrator import FleetOptions, run_fleet
-    from world.scenario import load_scenario
+    from voronav.tools.orchestrator import FleetOptions, run_fleet
+    from voronav.world.scenario import load_scenario
 
     sc = load_scenario(env, agents=agents, spacing=spacing, variant=variant)
     fr = run_fleet(sc, FleetOptions(mcap=folder / f"{env}-{spacing:g}m-{agents}-{variant}.mcap"))

@@ -15,8 +15,8 @@ from typing import Any
 
 import zenoh
 
-from world.errors import VoronavError
-from world.messages import MessageError, decode
+from voronav.world.errors import VoronavError
+from voronav.world.messages import MessageError, decode
 
 _ENDPOINT = re.compile(r"^(tcp|udp|quic|tls)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from world.scenario import ChannelSpec
+from voronav.world.scenario import ChannelSpec
 
 
 @dataclass

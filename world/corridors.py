@@ -23,7 +23,7 @@ import shapely
 from scipy import ndimage
 from shapely.geometry import LineString, Point, Polygon
 
-from world.geometry import WorldMap
+from voronav.world.geometry import WorldMap
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ import math
 
 from shapely.geometry import Polygon, box
 
-from world.errors import ScenarioError
-from world.geometry import WorldMap
+from voronav.world.errors import ScenarioError
+from voronav.world.geometry import WorldMap
 
 BUILTIN_NAMES = ("env1", "env2", "warehouse")
 DEFAULT_AGENTS = 20

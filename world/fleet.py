@@ -27,13 +27,13 @@ from typing import Mapping, Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from world.channel import make_channels
-from world.keys import cell_of, cell_size_for
-from world.messages import (STOPPED, Beacon, CellBatch, ReplyBatch, ReservationReply, ReservationRequest, RobotState,
+from voronav.world.channel import make_channels
+from voronav.world.keys import cell_of, cell_size_for
+from voronav.world.messages import (STOPPED, Beacon, CellBatch, ReplyBatch, ReservationReply, ReservationRequest, RobotState,
                             StepReply, Tick)
-from world.metrics import MetricsRecorder, RunMetrics
-from world.scenario import Scenario
-from world.sim import Event, StallDetector, WorldState, world_from_scenario
+from voronav.world.metrics import MetricsRecorder, RunMetrics
+from voronav.world.scenario import Scenario
+from voronav.world.sim import Event, StallDetector, WorldState, world_from_scenario
 
 SERVICE = -1  # the reservation service's address on the reservation channel
 

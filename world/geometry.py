@@ -17,7 +17,7 @@ from scipy import ndimage
 from shapely.geometry import LineString, Polygon, box
 from shapely.ops import unary_union
 
-from world.errors import ScenarioError
+from voronav.world.errors import ScenarioError
 
 
 @dataclass(frozen=True)

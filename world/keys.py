@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import re
 
-from world.errors import VoronavError
+from voronav.world.errors import VoronavError
 
 ROOT = "voronav"
 _RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")

@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import msgpack
 
-from world.errors import VoronavError
+from voronav.world.errors import VoronavError
 
 PROTOCOL_VERSION = 1
 

@@ -30,8 +30,8 @@ import shapely
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
-from world.geometry import WorldMap
-from world.sim import Event, Limits, WorldState, swept_pair_min_distance
+from voronav.world.geometry import WorldMap
+from voronav.world.sim import Event, Limits, WorldState, swept_pair_min_distance
 
 COUNTER_KEYS = ("replans", "bookings_granted", "bookings_denied", "bookings_expired",
                 "messages_delivered", "messages_dropped")

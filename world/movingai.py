@@ -32,8 +32,8 @@ from shapely.geometry import Polygon, box
 from shapely.geometry.polygon import orient
 from shapely.ops import unary_union
 
-from world.errors import MapFormatError, ScenarioError
-from world.geometry import WorldMap
+from voronav.world.errors import MapFormatError, ScenarioError
+from voronav.world.geometry import WorldMap
 
 BLOCKED_CHARS = frozenset("@TOW")
 FREE_CHARS = frozenset(".GS")

@@ -25,14 +25,14 @@ from typing import Any, Callable
 
 import zenoh
 
-from world.bus import Inbox, open_session
-from world.corridors import detect_corridors
-from world.fleet import Deliveries, FleetSim
-from world.keys import KeyExprError, Keys, cell_size_for
-from world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, decode,
+from voronav.world.bus import Inbox, open_session
+from voronav.world.corridors import detect_corridors
+from voronav.world.fleet import Deliveries, FleetSim
+from voronav.world.keys import KeyExprError, Keys, cell_size_for
+from voronav.world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, decode,
                             encode)
-from world.recording import scene_every
-from world.scenario import Scenario, scenario_to_dict
+from voronav.world.recording import scene_every
+from voronav.world.scenario import Scenario, scenario_to_dict
 
 MODES = ("lockstep", "realtime")
 
@@ -283,7 +283,7 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
               on_progress: Callable[[Progress], None] | None = None) -> dict:
     """Run a scenario as the world process; the summary (metrics, end reason, counters). ``summary["ok"]`` is
     False when the run could not be made (agents or the service never became live)."""
-    from world.recording import RunRecorder
+    from voronav.world.recording import RunRecorder
 
     keys = Keys(run)
     wall0 = time.perf_counter()

@@ -29,12 +29,12 @@ from typing import Any, Mapping
 import msgpack
 from mcap.writer import Writer
 
-from world import scene
-from world.corridors import Corridor
-from world.fleet import Deliveries, FleetSim, state_arrays
-from world.messages import ReplyBatch, ReservationRequest, StepReply
-from world.scenario import Scenario, scenario_to_dict
-from world.sim import Event
+from voronav.world import scene
+from voronav.world.corridors import Corridor
+from voronav.world.fleet import Deliveries, FleetSim, state_arrays
+from voronav.world.messages import ReplyBatch, ReservationRequest, StepReply
+from voronav.world.scenario import Scenario, scenario_to_dict
+from voronav.world.sim import Event
 
 STATE, EVENTS, STEP, PATH = "/world/state", "/world/events", "/agent/step", "/agent/path"
 BEACONS, REQUESTS, REPLIES, SUMMARY = "/radio/beacons", "/reservation/requests", "/reservation/replies", \

@@ -80,8 +80,8 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
-from world.errors import ScenarioError
-from world.geometry import WorldMap, polygon_from_coords
+from voronav.world.errors import ScenarioError
+from voronav.world.geometry import WorldMap, polygon_from_coords
 
 # independent: each robot follows its own lattice path, no avoidance; bvc: + Buffered Voronoi Cells with a
 # one-tick buffer (the plain method); bvc-lag: + the lag-aware buffer (how far a neighbour can have moved since
@@ -434,7 +434,7 @@ def check_reachability(scenario: Scenario, reachable: Callable[[AgentSpec], bool
 # ============================================================================================ parsing
 def _environments(source: str | None) -> ModuleType:
     try:
-        return importlib.import_module("world.environments")
+        return importlib.import_module("voronav.world.environments")
     except ImportError as exc:
         raise ScenarioError(f"built-in environments are unavailable ({exc})", source=source) from None
 
@@ -538,7 +538,7 @@ def _parse_map(raw: Any, *, name: str, source: str, base_dir: Path | None) -> _M
         bounds = (b[0], b[1], b[2], b[3])
         return _MapInfo(world=WorldMap(bounds=bounds, obstacles=obstacles, name=map_name))
     # movingai
-    from world import movingai
+    from voronav.world import movingai
 
     cell_size = _number(table.get("cell_size", DEFAULT_CELL_SIZE), "map.cell_size", source)
     _check_rule(cell_size, "positive", "map.cell_size", source)
@@ -595,7 +595,7 @@ def _parse_agents(raw: Any, info: _MapInfo, *, source: str,
         return tuple(agents), lambda k: f"agents.list[{k}]"
 
     if mode == "scen":
-        from world import movingai
+        from voronav.world import movingai
 
         if info.grid_shape is None or info.cell_size is None:
             raise ScenarioError("agents.scen needs a MovingAI map (map.movingai)", source=source,

@@ -54,9 +54,9 @@ import shapely
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from world.geometry import WorldMap
-from world.messages import RobotState
-from world.scenario import RobotSpec, Scenario
+from voronav.world.geometry import WorldMap
+from voronav.world.messages import RobotState
+from voronav.world.scenario import RobotSpec, Scenario
 
 EPS_CONTACT = 1e-9  # overlap tolerance: touching exactly is not a contact
 STRAIGHT_OMEGA = 1e-9  # below this |omega| the motion is a straight line (the sinc form is exact anyway)

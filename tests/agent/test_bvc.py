@@ -4,7 +4,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point
 
-from agent.bvc import (HalfPlanes, buffered_voronoi_cell, cell_polygon, furthest_inside_along_path,
+from voronav.agent.bvc import (HalfPlanes, buffered_voronoi_cell, cell_polygon, furthest_inside_along_path,
                        max_step_inside, paper_printed_cell)
 
 

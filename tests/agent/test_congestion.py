@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from agent.congestion import CongestionParams, Neighbours, choose, congestion_terms, positions_at, sample_times
+from voronav.agent.congestion import CongestionParams, Neighbours, choose, congestion_terms, positions_at, sample_times
 
 R = 0.3
 P = CongestionParams(k_c=1.0, k_g=1.0, k_n=1.0, horizon=4.0, step=0.25)

@@ -5,11 +5,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from agent.bvc import HalfPlanes, buffered_voronoi_cell
-from agent.control import (ControllerParams, FollowState, UnicycleLimits, follow_path, track, unicycle_step,
+from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
+from voronav.agent.control import (ControllerParams, FollowState, UnicycleLimits, follow_path, track, unicycle_step,
                            wrap_angle)
-from agent.planner import Path
-from world.scenario import RobotSpec
+from voronav.agent.planner import Path
+from voronav.world.scenario import RobotSpec
 
 LIM = UnicycleLimits.from_robot(RobotSpec())  # v 1.0, ω 2.0, a 1.0, α 4.0, radius 0.3
 DT = 0.1

@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from agent.corridor_client import CorridorClient, CorridorParams, path_crossings
-from agent.planner import Path
-from world.corridors import detect_corridors
-from world.geometry import WorldMap
-from world.messages import BACKWARD, BOOK, DENIED, EXTEND, FORWARD, GRANTED, RELEASE, ReservationReply
+from voronav.agent.corridor_client import CorridorClient, CorridorParams, path_crossings
+from voronav.agent.planner import Path
+from voronav.world.corridors import detect_corridors
+from voronav.world.geometry import WorldMap
+from voronav.world.messages import BACKWARD, BOOK, DENIED, EXTEND, FORWARD, GRANTED, RELEASE, ReservationReply
 
 # one vertical 1 m corridor at x = 5 through a band y in [4, 8]
 WORLD = WorldMap((0.0, 0.0, 10.0, 12.0), (box(0, 4, 4.5, 8), box(5.5, 4, 10, 8)))

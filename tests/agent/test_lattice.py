@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from agent.lattice import build_lattice, lattice_key
-from agent.primitives import NUM_HEADINGS, primitive_set
-from world.errors import PlanningError
-from world.geometry import WorldMap
+from voronav.agent.lattice import build_lattice, lattice_key
+from voronav.agent.primitives import NUM_HEADINGS, primitive_set
+from voronav.world.errors import PlanningError
+from voronav.world.geometry import WorldMap
 
 R, MARGIN = 0.3, 0.05
 

@@ -1,8 +1,8 @@
 import pytest
 
-from agent.navigation import check_reachable, scenario_lattice, unreachable_agents
-from world.errors import ScenarioError
-from world.scenario import scenario_from_dict
+from voronav.agent.navigation import check_reachable, scenario_lattice, unreachable_agents
+from voronav.world.errors import ScenarioError
+from voronav.world.scenario import scenario_from_dict
 
 # a room with a closed box in one corner: a goal inside the box is free space but unreachable
 ROOM = {

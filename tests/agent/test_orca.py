@@ -6,17 +6,17 @@ import sys
 import numpy as np
 import pytest
 
-from agent.control import UnicycleLimits
-from agent.core import AgentConfig, AgentCore, Observation
-from agent.navigation import scenario_lattice
-from agent.orca import (ORCAObstacles, ORCAParams, counter_clockwise, map_obstacles, orca_velocity,
+from voronav.agent.control import UnicycleLimits
+from voronav.agent.core import AgentConfig, AgentCore, Observation
+from voronav.agent.navigation import scenario_lattice
+from voronav.agent.orca import (ORCAObstacles, ORCAParams, counter_clockwise, map_obstacles, orca_velocity,
                         preferred_velocity, unicycle_from_velocity)
-from tools.inprocess import run_inprocess
-from world.geometry import WorldMap
-from world.messages import DRIVING, Beacon, RobotState
-from world.metrics import validate_run
-from world.scenario import load_scenario
-from world.sim import Limits
+from voronav.tools.inprocess import run_inprocess
+from voronav.world.geometry import WorldMap
+from voronav.world.messages import DRIVING, Beacon, RobotState
+from voronav.world.metrics import validate_run
+from voronav.world.scenario import load_scenario
+from voronav.world.sim import Limits
 
 pytest.importorskip("pyrvo")  # the optional extra voronav[orca]
 

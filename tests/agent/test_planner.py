@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from agent.planner import Planner
-from world.corridors import detect_corridors
-from world.environments import builtin_map, rows_agents
-from world.errors import PlanningError
+from voronav.agent.planner import Planner
+from voronav.world.corridors import detect_corridors
+from voronav.world.environments import builtin_map, rows_agents
+from voronav.world.errors import PlanningError
 
 R = 0.3
 R_MIN = 0.5

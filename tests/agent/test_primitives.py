@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent import primitives as P
-from agent.primitives import (
+from voronav.agent import primitives as P
+from voronav.agent.primitives import (
     NUM_HEADINGS,
     PrimitiveSet,
     generate_primitives,
@@ -21,7 +21,7 @@ from agent.primitives import (
     primitive_set,
     save_primitives,
 )
-from world.errors import PrimitiveError
+from voronav.world.errors import PrimitiveError
 
 DATA_DIR = Path(P.__file__).resolve().parent / "data"
 SHIPPED = {

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from agent.lattice import build_lattice
-from agent.planner import Planner
-from agent.primitives import NUM_HEADINGS, primitive_set
-from agent.search import SearchResult, ara_star, astar, euclidean_heuristic, path_cost
-from world.environments import env1_map
-from world.errors import PlanningError
+from voronav.agent.lattice import build_lattice
+from voronav.agent.planner import Planner
+from voronav.agent.primitives import NUM_HEADINGS, primitive_set
+from voronav.agent.search import SearchResult, ara_star, astar, euclidean_heuristic, path_cost
+from voronav.world.environments import env1_map
+from voronav.world.errors import PlanningError
 
 EPSILONS = (3.0, 2.0, 1.5, 1.0)
 N_QUERIES = 10

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from tools.orchestrator import Children, open_router
-from world.keys import Keys
-from world.scenario import Scenario, load_scenario, scenario_to_dict
+from voronav.tools.orchestrator import Children, open_router
+from voronav.world.keys import Keys
+from voronav.world.scenario import Scenario, load_scenario, scenario_to_dict
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 ROOM = DATA / "e2e_room.toml"

@@ -5,14 +5,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tools.orchestrator import child_env, open_router
+from voronav.tools.orchestrator import child_env, open_router
 
 REPO = Path(__file__).resolve().parents[2]
 ROOM = REPO / "tests" / "data" / "e2e_room.toml"
 
 
 def voronav(*args, timeout=180.0):
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=REPO, env=child_env(),
+    return subprocess.run([sys.executable, "-m", "voronav", *args], cwd=REPO, env=child_env(),
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -56,7 +56,7 @@ def test_a_whole_run_on_a_voronav_router(tmp_path):
     """The several-machines recipe of the README on one machine: router, world, service, agents, by hand."""
     import time
 
-    from tools.orchestrator import Children, free_port
+    from voronav.tools.orchestrator import Children, free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     kids = Children(tmp_path)
@@ -83,7 +83,7 @@ def test_a_whole_run_on_a_voronav_router(tmp_path):
 
 def test_sweep_as_fleets_of_processes_equals_in_process(tmp_path):
     """`voronav sweep --processes` runs each point as a real fleet; its rows equal the in-process sweep's."""
-    from tools.sweep import read_rows
+    from voronav.tools.sweep import read_rows
 
     grid = ["--env", str(ROOM), "--variants", "full", "--delay", "100", "--loss", "0.2", "--seeds", "0",
             "--quiet"]

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from tests.e2e.conftest import alive, child_pids
-from tools.inprocess import run_inprocess
-from tools.orchestrator import child_env
-from tools.runfile import load_run, recompute_metrics
-from world.scenario import load_scenario
+from voronav.tools.inprocess import run_inprocess
+from voronav.tools.orchestrator import child_env
+from voronav.tools.runfile import load_run, recompute_metrics
+from voronav.world.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 METRIC_KEYS = ("agents", "arrived", "collided", "deadlocked", "success_rate", "path_length", "makespan",
@@ -28,7 +28,7 @@ METRIC_KEYS = ("agents", "arrived", "collided", "deadlocked", "success_rate", "p
 
 def voronav(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
     """The CLI as a user runs it, in its own process."""
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=REPO, env=child_env(),
+    return subprocess.run([sys.executable, "-m", "voronav", *args], cwd=REPO, env=child_env(),
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -195,7 +195,7 @@ def test_reservation_state_readable_with_plain_get_and_dead_agent_released(fleet
 
 def test_ctrl_c_leaves_no_child_and_a_readable_mcap(tmp_path):
     mcap = tmp_path / "int.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", "env1", "--agents", "10", "--quiet",
+    proc = subprocess.Popen([sys.executable, "-m", "voronav", "run", "env1", "--agents", "10", "--quiet",
                              "-o", str(mcap)], cwd=REPO, env=child_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, start_new_session=True)
     try:

@@ -7,13 +7,13 @@ import time
 import pytest
 import zenoh
 
-from reservation.service import serve
-from tools.orchestrator import open_router
-from world.bus import zenoh_config
-from world.keys import Keys
-from world.messages import (BACKWARD, BOOK, DENIED, ERROR, FORWARD, GRANTED, ReplyBatch, RequestBatch,
+from voronav.reservation.service import serve
+from voronav.tools.orchestrator import open_router
+from voronav.world.bus import zenoh_config
+from voronav.world.keys import Keys
+from voronav.world.messages import (BACKWARD, BOOK, DENIED, ERROR, FORWARD, GRANTED, ReplyBatch, RequestBatch,
                             ReservationReply, ReservationRequest, decode, encode)
-from world.scenario import load_scenario, scenario_to_dict
+from voronav.world.scenario import load_scenario, scenario_to_dict
 
 
 def _wait(pred, timeout=20.0):

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from reservation.table import Booking, ReservationError, ReservationInvariantError, ReservationTable
-from world.errors import VoronavError
-from world.messages import (
+from voronav.reservation.table import Booking, ReservationError, ReservationInvariantError, ReservationTable
+from voronav.world.errors import VoronavError
+from voronav.world.messages import (
     BACKWARD,
     BOOK,
     DENIED,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tools.bench import RUNTIME_TARGETS, format_runtime, runtime_verdicts
+from voronav.tools.bench import RUNTIME_TARGETS, format_runtime, runtime_verdicts
 
 
 def _row(agents: int, env: str, **kw) -> dict:

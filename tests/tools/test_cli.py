@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from tools.cli import main
+from voronav.tools.cli import main
 
 
 def test_scenario_show_writes_a_picture(tmp_path, capsys):

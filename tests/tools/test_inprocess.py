@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import shapely
 
-from tools.inprocess import run_inprocess
-from world.corridors import detect_corridors
-from world.metrics import validate_run
-from world.scenario import load_scenario, scenario_from_dict
-from world.sim import Limits
+from voronav.tools.inprocess import run_inprocess
+from voronav.world.corridors import detect_corridors
+from voronav.world.metrics import validate_run
+from voronav.world.scenario import load_scenario, scenario_from_dict
+from voronav.world.sim import Limits
 
 
 @pytest.fixture(scope="module")

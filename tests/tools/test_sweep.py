@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.cli import main
-from tools.inprocess import run_inprocess
-from tools.runfile import load_run, recompute_metrics, table
-from tools.sweep import COLUMNS, _parse, expand_grid, read_rows, run_sweep, summarize
-from world.corridors import detect_corridors
-from world.errors import VoronavError
-from world.recording import RunRecorder
-from world.scenario import load_scenario
+from voronav.tools.cli import main
+from voronav.tools.inprocess import run_inprocess
+from voronav.tools.runfile import load_run, recompute_metrics, table
+from voronav.tools.sweep import COLUMNS, _parse, expand_grid, read_rows, run_sweep, summarize
+from voronav.world.corridors import detect_corridors
+from voronav.world.errors import VoronavError
+from voronav.world.recording import RunRecorder
+from voronav.world.scenario import load_scenario
 
 ROOM = str(Path(__file__).resolve().parents[1] / "data" / "e2e_room.toml")
 
@@ -224,7 +224,7 @@ def test_animation_and_paths_picture(tmp_path, capsys):
 
 def test_readme_lag_table_is_the_committed_sweep():
     """README's lag-study table is `voronav summary docs/lag-sweep.csv --markdown`, cell for cell."""
-    from tools.sweep import markdown_table
+    from voronav.tools.sweep import markdown_table
 
     repo = Path(__file__).resolve().parents[2]
     rows = read_rows(repo / "docs" / "lag-sweep.csv")

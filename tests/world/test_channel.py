@@ -1,7 +1,7 @@
 import numpy as np
 
-from world.channel import Channel, make_channels
-from world.scenario import ChannelSpec
+from voronav.world.channel import Channel, make_channels
+from voronav.world.scenario import ChannelSpec
 
 
 def _channel(delay=0.0, jitter=0.0, loss=0.0, seed=0):

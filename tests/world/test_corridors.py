@@ -1,9 +1,9 @@
 import pytest
 from shapely.geometry import box
 
-from world.corridors import detect_corridors
-from world.environments import env1_map, env2_map
-from world.geometry import WorldMap
+from voronav.world.corridors import detect_corridors
+from voronav.world.environments import env1_map, env2_map
+from voronav.world.geometry import WorldMap
 
 R = 0.3
 

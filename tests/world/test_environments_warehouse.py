@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from world import environments as env
-from world.corridors import detect_corridors
-from world.errors import ScenarioError
-from world.scenario import load_scenario
+from voronav.world import environments as env
+from voronav.world.corridors import detect_corridors
+from voronav.world.errors import ScenarioError
+from voronav.world.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from shapely.geometry import Point, box
 
-from world.errors import ScenarioError
-from world.geometry import WorldMap, polygon_from_coords
+from voronav.world.errors import ScenarioError
+from voronav.world.geometry import WorldMap, polygon_from_coords
 
 
 @pytest.fixture()

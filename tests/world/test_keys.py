@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from world.keys import KeyExprError, Keys, cell_of, cells_in_disk, check_run_id
+from voronav.world.keys import KeyExprError, Keys, cell_of, cells_in_disk, check_run_id
 
 
 def test_keys_live_under_the_run():

@@ -1,7 +1,7 @@
 import msgpack
 import pytest
 
-from world.messages import (BOOK, decode_cell_batch_for, DENIED, FORWARD, MESSAGE_TYPES, PROTOCOL_VERSION, Beacon, CellBatch, Command,
+from voronav.world.messages import (BOOK, decode_cell_batch_for, DENIED, FORWARD, MESSAGE_TYPES, PROTOCOL_VERSION, Beacon, CellBatch, Command,
                             MessageError, Progress, ReplyBatch, RequestBatch, ReservationReply,
                             ReservationRequest, RobotState, StepReply, Tick, decode, encode)
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from world.geometry import WorldMap
-from world.metrics import COUNTER_KEYS, MetricsRecorder, RunMetrics, classify, validate_run
-from world.sim import Event, Limits, StallDetector, World, WorldState
+from voronav.world.geometry import WorldMap
+from voronav.world.metrics import COUNTER_KEYS, MetricsRecorder, RunMetrics, classify, validate_run
+from voronav.world.sim import Event, Limits, StallDetector, World, WorldState
 
 LIM = Limits(v_max=1.0, omega_max=2.0, a_max=1.0, alpha_max=4.0)
 ROOM = WorldMap((0.0, 0.0, 20.0, 20.0), (box(9.0, 9.0, 11.0, 11.0),))

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from world.errors import MapFormatError, ScenarioError
-from world.movingai import (
+from voronav.world.errors import MapFormatError, ScenarioError
+from voronav.world.movingai import (
     ScenEntry,
     cell_centre,
     load_map,

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from shapely.geometry import box
 
-from world.errors import MapFormatError, ScenarioError
-from world.geometry import WorldMap
-from world.scenario import (
+from voronav.world.errors import MapFormatError, ScenarioError
+from voronav.world.geometry import WorldMap
+from voronav.world.scenario import (
     VARIANTS,
     AgentSpec,
     ChannelModel,
@@ -41,7 +41,7 @@ class FakeEnvironments:
         self.calls: list[tuple[WorldMap, int, float]] = []
 
     def module(self) -> types.ModuleType:
-        mod = types.ModuleType("world.environments")
+        mod = types.ModuleType("voronav.world.environments")
         mod.BUILTIN_NAMES = ("env1", "env2")  # type: ignore[attr-defined]
         mod.DEFAULT_AGENTS = 4  # type: ignore[attr-defined]
         mod.DEFAULT_SPACING = 4.0  # type: ignore[attr-defined]
@@ -68,7 +68,7 @@ class FakeEnvironments:
 @pytest.fixture
 def fake_env(monkeypatch: pytest.MonkeyPatch) -> FakeEnvironments:
     fake = FakeEnvironments()
-    monkeypatch.setitem(sys.modules, "world.environments", fake.module())
+    monkeypatch.setitem(sys.modules, "voronav.world.environments", fake.module())
     return fake
 
 
@@ -486,7 +486,7 @@ def test_builtin_from_toml(tmp_path: Path, fake_env: FakeEnvironments) -> None:
 
 @pytest.mark.parametrize("name", ["env1", "env2"])
 def test_builtin_with_real_environments(name: str) -> None:
-    env = importlib.import_module("world.environments")
+    env = importlib.import_module("voronav.world.environments")
     s = load_scenario(name)
     assert s.source == f"builtin:{name}"
     assert s.world == env.builtin_map(name)

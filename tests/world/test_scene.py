@@ -6,7 +6,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from world import scene
+from voronav.world import scene
 
 SHARED_SCHEMA = Path("/work/shared/foxglove-schemas/SceneUpdate.json")
 

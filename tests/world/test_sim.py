@@ -6,10 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import box
 
-from world.environments import env1_map, rows_agents
-from world.geometry import WorldMap
-from world.scenario import RobotSpec
-from world.sim import Event, Limits, StallDetector, World, WorldState, swept_pair_min_distance, world_from_scenario
+from voronav.world.environments import env1_map, rows_agents
+from voronav.world.geometry import WorldMap
+from voronav.world.scenario import RobotSpec
+from voronav.world.sim import Event, Limits, StallDetector, World, WorldState, swept_pair_min_distance, world_from_scenario
 
 FAST = Limits(v_max=20.0, omega_max=10.0, a_max=1e6, alpha_max=1e6)  # reaches any command in one step
 ROOM = WorldMap((0.0, 0.0, 20.0, 20.0))
@@ -272,7 +272,7 @@ def test_obstacle_check_agrees_with_geometry_on_random_segments():
 
 
 def test_world_from_scenario():
-    from world.scenario import load_scenario
+    from voronav.world.scenario import load_scenario
 
     sc = load_scenario("env1")
     world, s = world_from_scenario(sc)
