@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 
 from voronav.world.errors import VoronavError
 from voronav.world.metrics import MetricsRecorder, RunMetrics
-from voronav.world.recording import BEACONS, EVENTS, PATH, REPLIES, REQUESTS, STATE, STEP, SUMMARY
+from voronav.world.recording import BEACONS, EVENTS, PATH, REPLIES, REQUESTS, STATE, STEP, SUMMARY, robot_of_topic
 from voronav.world.scenario import Scenario, scenario_from_dict
 from voronav.world.sim import Event, StallDetector, WorldState
 
@@ -141,8 +141,42 @@ def table(run: RunData, name: str) -> list[dict]:
     raise RunFileError(f"unknown table {name!r}; known: {', '.join(TABLES)}")
 
 
+def _decoder(encoding: str):
+    """How to read a message of a channel with ``encoding``: msgpack, or JSON (since the per-robot telemetry;
+    the events changed encoding but not topic); None for anything else."""
+    if encoding == "msgpack":
+        return lambda data: msgpack.unpackb(data, raw=False)
+    if encoding == "json":
+        return json.loads
+    return None
+
+
+def _hold_cost_to_go(steps: list[dict]) -> list[dict]:
+    """Recordings before ``cost_to_go``: the steps with it filled in as the recorder does (the robot's last
+    measured ``remaining``, -1 before its first) and where the recorder puts it, so that old and new runs give
+    the same step rows."""
+    last: dict[int, float] = {}
+    out = []
+    for s in steps:
+        if s["remaining"] >= 0:
+            last[s["robot"]] = s["remaining"]
+        row = {}
+        for k, v in s.items():
+            row[k] = v
+            if k == "remaining":
+                row["cost_to_go"] = last.get(s["robot"], -1.0)
+        out.append(row)
+    return out
+
+
 def load_run(path: str | Path) -> RunData:
-    """A run's MCAP file as :class:`RunData`; RunFileError when it is not a voronav recording."""
+    """A run's MCAP file as :class:`RunData`; RunFileError when it is not a voronav recording.
+
+    Reads both layouts: the steps from the per-robot ``/robot/<id>/step`` topics (JSON) or, in older
+    recordings, the one ``/agent/step`` topic (msgpack); each message is decoded by its channel's encoding.
+    The ground truth is ``/world/state`` (exact; ``/robot/<id>/state`` is a rounded copy for Foxglove, not
+    read).
+    """
     path = Path(path)
     try:
         f = open(path, "rb")
@@ -151,7 +185,8 @@ def load_run(path: str | Path) -> RunData:
     config: dict[str, str] = {}
     rows: list[dict] = []
     lists: dict[str, list] = {EVENTS: [], STEP: [], PATH: [], BEACONS: [], REQUESTS: [], REPLIES: []}
-    summary: dict[str, Any] = {}
+    summaries: list[dict] = []
+    route: dict[int, tuple[Any, list | None]] = {}  # channel id -> (decoder, where its messages go or None)
     with f:
         try:
             reader = make_reader(f)
@@ -159,13 +194,21 @@ def load_run(path: str | Path) -> RunData:
                 if meta.name == "config":
                     config = dict(meta.metadata)
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                topic = channel.topic
-                if topic == STATE:
-                    rows.append(msgpack.unpackb(message.data, raw=False))
-                elif topic in lists:
-                    lists[topic].append(msgpack.unpackb(message.data, raw=False))
-                elif topic == SUMMARY:
-                    summary = msgpack.unpackb(message.data, raw=False)
+                where = route.get(channel.id)
+                if where is None:
+                    topic, per_robot = channel.topic, robot_of_topic(channel.topic)
+                    if topic == STATE:
+                        dest = rows
+                    elif topic == SUMMARY:
+                        dest = summaries
+                    elif per_robot is not None and per_robot[1] == "step":
+                        dest = lists[STEP]
+                    else:
+                        dest = lists.get(topic)
+                    where = route[channel.id] = (_decoder(channel.message_encoding), dest)
+                decode, dest = where
+                if dest is not None and decode is not None:
+                    dest.append(decode(message.data))
         except RunFileError:
             raise
         except Exception as exc:  # the mcap reader raises many types for a damaged file
@@ -176,6 +219,8 @@ def load_run(path: str | Path) -> RunData:
         raise RunFileError(f"{path}: no voronav config metadata (is this a voronav run?)")
     if not rows:
         raise RunFileError(f"{path}: no {STATE} messages")
+    if lists[STEP] and "cost_to_go" not in lists[STEP][0]:
+        lists[STEP] = _hold_cost_to_go(lists[STEP])
     rows.sort(key=lambda r: r["tick"])
     ids = np.asarray(rows[0]["ids"], dtype=np.int64)
     states = {k: np.asarray([r[k] for r in rows]) for k in _STATE_ARRAYS}
@@ -184,7 +229,7 @@ def load_run(path: str | Path) -> RunData:
     return RunData(path, config, ids, np.asarray([r["t"] for r in rows], dtype=np.float64),
                    np.asarray([r["tick"] for r in rows], dtype=np.int64), states,
                    [r["touching"] for r in rows], lists[EVENTS], lists[STEP], lists[PATH], lists[BEACONS],
-                   lists[REQUESTS], lists[REPLIES], summary)
+                   lists[REQUESTS], lists[REPLIES], summaries[-1] if summaries else {})
 
 
 def recompute_metrics(run: RunData, *, stall_window: float | None = None) -> RunMetrics:

@@ -1,6 +1,8 @@
-"""Foxglove ``foxglove.SceneUpdate`` messages as JSON-ready dicts: the map, robots, paths, BVCs and corridors.
+"""Foxglove ``foxglove.SceneUpdate`` messages as JSON-ready dicts: the map, robots, paths, BVCs and corridors;
+and ``foxglove.Log`` lines (what Foxglove's Log panel lists).
 
-Pure: no IO except reading the shipped schema (``world/data/foxglove/SceneUpdate.json``, MIT, foxglove-sdk).
+Pure: no IO except reading the shipped schemas (``world/data/foxglove/SceneUpdate.json`` and
+``world/data/schemas/foxglove.Log.json``, MIT, foxglove-sdk).
 Every entity carries all the array fields the schema requires (empty when unused), so each message validates.
 Everything is drawn in the ``map`` frame on the z = 0 plane; numpy scalars are converted to Python numbers so
 the result goes straight into ``json.dumps``. Messages share constant sub-dicts (poses, colours): don't mutate
@@ -18,7 +20,11 @@ import shapely
 from shapely.geometry import Polygon
 
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
+LOG_SCHEMA_NAME = "foxglove.Log"
 FRAME = "map"
+
+# foxglove.LogLevel
+LOG_DEBUG, LOG_INFO, LOG_WARNING, LOG_ERROR = 1, 2, 3, 4
 
 # LinePrimitive.type
 LINE_STRIP, LINE_LOOP, LINE_LIST = 0, 1, 2
@@ -26,6 +32,9 @@ LINE_STRIP, LINE_LOOP, LINE_LIST = 0, 1, 2
 DELETE_MATCHING_ID, DELETE_ALL = 0, 1
 
 ROBOT_HEIGHT = 0.2
+# robots are drawn every tick: their positions rounded to 0.1 mm and orientations to 6 decimals (invisible)
+# compress to about 60 % of the full 17 digits
+ROBOT_DECIMALS = 4
 
 Color = dict[str, float]
 Point = tuple[float, float]
@@ -64,7 +73,13 @@ _ZERO_DURATION = {"sec": 0, "nsec": 0}
 @lru_cache(maxsize=1)
 def scene_schema_bytes() -> bytes:
     """The shipped ``foxglove.SceneUpdate`` JSON schema, byte for byte (the MCAP channel schema)."""
-    return resources.files("world").joinpath("data", "foxglove", "SceneUpdate.json").read_bytes()
+    return resources.files("voronav.world").joinpath("data", "foxglove", "SceneUpdate.json").read_bytes()
+
+
+@lru_cache(maxsize=1)
+def log_schema_bytes() -> bytes:
+    """The shipped ``foxglove.Log`` JSON schema, byte for byte (the MCAP channel schema)."""
+    return resources.files("voronav.world").joinpath("data", "schemas", "foxglove.Log.json").read_bytes()
 
 
 def stamp(t: float) -> dict:
@@ -86,7 +101,7 @@ def _pose(x: float, y: float, z: float = 0.0, yaw: float = 0.0) -> dict:
     if yaw == 0.0:
         q = _IDENTITY_Q
     else:
-        q = {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
+        q = {"x": 0.0, "y": 0.0, "z": round(math.sin(yaw / 2), 6), "w": round(math.cos(yaw / 2), 6)}
     return {"position": {"x": x, "y": y, "z": z}, "orientation": q}
 
 
@@ -164,6 +179,12 @@ def _fill(coords, color: Color, z: float = 0.0) -> list[dict]:
 # -------------------------------------------------------------------------------------------------- builders
 
 
+def log_message(t: float, level: int, message: str, name: str) -> dict:
+    """A ``foxglove.Log`` line at sim time ``t``; ``name`` is what the Log panel filters by (no file)."""
+    return {"timestamp": stamp(t), "level": int(level), "message": str(message), "name": str(name),
+            "file": "", "line": 0}
+
+
 def map_update(bounds: tuple[float, float, float, float], obstacles: list[list[Point]],
                t: float = 0.0) -> dict:
     """The static map as entity ``map``: bounds and obstacle outlines as grey loops, obstacles filled."""
@@ -183,7 +204,8 @@ def robots_update(t: float, ids: Sequence[int], x: Sequence[float], y: Sequence[
                   theta: Sequence[float], radius: Sequence[float] | float, status: Sequence[str]) -> dict:
     """Entities ``robot/<id>``: a status-coloured cylinder (diameter 2 radius), heading arrow and id label.
 
-    ``radius`` may be one number for all robots. Unknown statuses are drawn magenta.
+    ``radius`` may be one number for all robots. Unknown statuses are drawn magenta. Positions are rounded to
+    ROBOT_DECIMALS places.
     """
     ts = stamp(t)
     n = len(ids)
@@ -191,7 +213,8 @@ def robots_update(t: float, ids: Sequence[int], x: Sequence[float], y: Sequence[
         radii = [float(radius)] * n
     else:
         radii = [float(r) for r in radius]
-    ids_, xs, ys = [int(i) for i in ids], [float(v) for v in x], [float(v) for v in y]
+    nd = ROBOT_DECIMALS
+    ids_, xs, ys = [int(i) for i in ids], [round(float(v), nd) for v in x], [round(float(v), nd) for v in y]
     ths = [float(v) for v in theta]
     if not (len(xs) == len(ys) == len(ths) == len(radii) == len(status) == n):
         raise ValueError("robots_update: ids, x, y, theta, radius and status must have the same length")

@@ -151,3 +151,33 @@ def test_broken_message_fails_validation(validator):
     broken = copy.deepcopy(msg)
     broken["entities"][0]["timestamp"]["nsec"] = 1_000_000_000
     assert not validator.is_valid(broken)
+
+
+def test_log_message_validates_against_the_shipped_log_schema():
+    schema = json.loads(scene.log_schema_bytes())
+    assert scene.log_schema_bytes() is scene.log_schema_bytes()  # cached
+    shared = SHARED_SCHEMA.parent / "Log.json"
+    if shared.exists():
+        assert scene.log_schema_bytes() == shared.read_bytes()
+    assert schema["title"] == scene.LOG_SCHEMA_NAME == "foxglove.Log"
+    validator = jsonschema.Draft202012Validator(schema)
+    line = scene.log_message(np.float64(12.25), scene.LOG_WARNING, "robot 3 contact", "robot/3")
+    msg = _check(validator, line)
+    assert msg == {"timestamp": {"sec": 12, "nsec": 250_000_000}, "level": 3, "message": "robot 3 contact",
+                   "name": "robot/3", "file": "", "line": 0}
+    levels = {alt["title"]: alt["const"] for alt in schema["properties"]["level"]["oneOf"]}
+    assert (levels["DEBUG"], levels["INFO"], levels["WARNING"], levels["ERROR"]) == (
+        scene.LOG_DEBUG, scene.LOG_INFO, scene.LOG_WARNING, scene.LOG_ERROR)
+    assert not validator.is_valid({**msg, "level": 9})
+
+
+def test_robots_are_drawn_rounded(validator):
+    msg = _check(validator, scene.robots_update(0.1, [0], [1.23456789], [2.0000004], [0.300004], 0.15,
+                                                ["driving"]))
+    ent = msg["entities"][0]
+    pos = ent["cylinders"][0]["pose"]["position"]
+    assert (pos["x"], pos["y"]) == (1.2346, 2.0)
+    assert ent["texts"][0]["pose"]["position"]["x"] == 1.2346
+    q = ent["arrows"][0]["pose"]["orientation"]
+    assert q["z"] == round(np.sin(0.150002), 6) and q["w"] == round(np.cos(0.150002), 6)
+    assert q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1.0, abs=1e-5)
