@@ -93,7 +93,7 @@ class HalfPlanes:
         s = self.slack(points)
         return bool(s >= -tol) if np.ndim(s) == 0 else s >= -tol
 
-    def shrunk(self, margin: float) -> "HalfPlanes":
+    def shrunk(self, margin: float) -> HalfPlanes:
         """The cell with every plane moved ``margin`` inwards (normals are unit for cells built here)."""
         scale = np.linalg.norm(self.normals, axis=1) if len(self) else np.zeros(0)
         return HalfPlanes(self.normals, self.offsets - margin * scale, self.origin)

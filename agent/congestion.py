@@ -52,7 +52,7 @@ class Neighbours:
     r: np.ndarray  # (k,)
 
     @staticmethod
-    def empty() -> "Neighbours":
+    def empty() -> Neighbours:
         return Neighbours(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
 
     def __len__(self) -> int:

@@ -37,7 +37,7 @@ class UnicycleLimits:
     radius: float  # m, for the clearance check
 
     @classmethod
-    def from_robot(cls, robot: RobotSpec) -> "UnicycleLimits":
+    def from_robot(cls, robot: RobotSpec) -> UnicycleLimits:
         """The limits of a scenario's robot."""
         return cls(robot.v_max, robot.omega_max, robot.a_max, robot.alpha_max, robot.radius)
 

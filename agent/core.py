@@ -27,16 +27,30 @@ from voronav.agent.congestion import CongestionParams, Neighbours, choose, conge
 from voronav.agent.control import ControllerParams, UnicycleLimits, track
 from voronav.agent.corridor_client import CorridorClient, CorridorParams
 from voronav.agent.lattice import Lattice
-from voronav.agent.orca import (ORCAObstacles, ORCAParams, map_obstacles, orca_velocity, preferred_velocity,
-                        unicycle_from_velocity)
+from voronav.agent.orca import (
+    ORCAObstacles,
+    ORCAParams,
+    map_obstacles,
+    orca_velocity,
+    preferred_velocity,
+    unicycle_from_velocity,
+)
 from voronav.agent.planner import CostToGo, Path, Planner
 from voronav.world.corridors import Corridor
 from voronav.world.errors import PlanningError
 from voronav.world.geometry import ClearanceGrid
-from voronav.world.messages import (ARRIVED, DRIVING, STOPPED, WAITING, Beacon, Command, ReservationReply, ReservationRequest,
-                            RobotState)
+from voronav.world.messages import (
+    ARRIVED,
+    DRIVING,
+    STOPPED,
+    WAITING,
+    Beacon,
+    Command,
+    ReservationReply,
+    ReservationRequest,
+    RobotState,
+)
 from voronav.world.scenario import VARIANTS, AgentSpec, Scenario
-
 
 
 @dataclass(frozen=True)
@@ -80,7 +94,7 @@ class AgentConfig:
             raise ValueError(f"unknown variant {self.variant!r}; known: {', '.join(VARIANTS)}")
 
     @staticmethod
-    def from_scenario(sc: Scenario, variant: str | None = None) -> "AgentConfig":
+    def from_scenario(sc: Scenario, variant: str | None = None) -> AgentConfig:
         pl = sc.planner
         return AgentConfig(
             robot_radius=sc.robot.radius, limits=UnicycleLimits.from_robot(sc.robot), dt=sc.dt,

@@ -17,8 +17,18 @@ from shapely.geometry import Point
 
 from voronav.agent.planner import Path
 from voronav.world.corridors import Corridor
-from voronav.world.messages import (BACKWARD, BOOK, DENIED, ERROR, EXTEND, FORWARD, GRANTED, RELEASE, ReservationReply,
-                            ReservationRequest)
+from voronav.world.messages import (
+    BACKWARD,
+    BOOK,
+    DENIED,
+    ERROR,
+    EXTEND,
+    FORWARD,
+    GRANTED,
+    RELEASE,
+    ReservationReply,
+    ReservationRequest,
+)
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from voronav.agent.control import UnicycleLimits, _clearance_speed, wrap_angle
+from voronav.world.errors import MissingExtraError
 
 Vertices = Sequence[tuple[float, float]]
-_INSTALL_HINT = "the orca variant needs the optional pyrvo bindings: pip install 'voronav[orca]'"
+_INSTALL_HINT = ("the orca variant needs the optional RVO2 bindings: pip install 'pyrvo>=0.4' "
+                 "(voronav's [orca] extra)")
 
 
 @dataclass(frozen=True)
@@ -62,9 +64,15 @@ class ORCAParams:
 def _pyrvo():
     try:
         import pyrvo
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(_INSTALL_HINT) from exc
+    except ImportError:  # depends on the environment; tests hide the module to check the message
+        raise MissingExtraError(_INSTALL_HINT) from None
     return pyrvo
+
+
+def require_pyrvo() -> None:
+    """MissingExtraError with the install hint unless the ORCA baseline can run here: checked before any run
+    or process starts, so a missing extra is one line, not a traceback in every agent."""
+    _pyrvo()
 
 
 def _signed_area(vertices: Vertices) -> float:

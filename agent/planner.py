@@ -72,7 +72,7 @@ class Path:
                          self.theta[i - 1] + w * dth])
 
     @staticmethod
-    def concatenate(parts: list["Path"]) -> "Path":
+    def concatenate(parts: list[Path]) -> Path:
         """Join paths end to start (each next part starting where the previous ended)."""
         parts = [p for p in parts if p.x.size]
         if not parts:

@@ -6,8 +6,8 @@ it moves), declares its liveliness token, then answers every tick with a StepRep
 
 A tick names the cells that hold this robot's beacons for that tick; in lockstep the agent waits (bounded) until
 those batches are in, because callbacks of different subscribers are not ordered. In real-time mode it does not
-wait long: it answers the newest tick with what has arrived within a fifth of a tick. Nothing inside the tick blocks on the network:
-reservation requests go out with the reply and their answers come with later ticks.
+wait long: it answers the newest tick with what has arrived within a fifth of a tick. Nothing inside the tick blocks on
+the network: reservation requests go out with the reply and their answers come with later ticks.
 """
 
 from __future__ import annotations

@@ -188,6 +188,7 @@ def ara_star(lattice: Lattice, start: int, goal_states: np.ndarray, *,
     heappush, heappop = heapq.heappush, heapq.heappop
     timed_out = False
 
+    closed = bytearray(n)  # CLOSED of the previous ε (read when re-keying OPEN)
     for it, eps in enumerate(eps_list):
         t_it = time.perf_counter()
         if it > 0:

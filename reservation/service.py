@@ -25,7 +25,7 @@ from voronav.reservation.table import ReservationError, ReservationTable
 from voronav.world.bus import BusError, Inbox, get_json, open_session
 from voronav.world.corridors import detect_corridors
 from voronav.world.keys import KeyExprError, Keys
-from voronav.world.messages import MessageError, ReservationRequest, RequestBatch, decode, encode
+from voronav.world.messages import MessageError, RequestBatch, ReservationRequest, decode, encode
 from voronav.world.scenario import scenario_from_dict
 
 

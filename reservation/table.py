@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import astuple, dataclass
 from numbers import Real
-from typing import Any, Iterable
+from typing import Any
 
 from voronav.world.errors import VoronavError
 from voronav.world.messages import (

@@ -14,7 +14,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Circle, Patch, Polygon as MplPolygon  # noqa: E402
+from matplotlib.patches import Circle, Patch  # noqa: E402
+from matplotlib.patches import Polygon as MplPolygon
 
 from voronav.tools.plots import draw_map  # noqa: E402
 from voronav.world.errors import VoronavError  # noqa: E402

@@ -240,7 +240,7 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
         mcap = root / f"runtime-{sc.name}-{n}.mcap"
         last = [time.perf_counter(), False]
 
-        def on_progress(p, n=n) -> None:
+        def on_progress(p, n=n, last=last) -> None:
             if time.perf_counter() - last[0] >= 30.0 or (p.done and not last[1]):
                 last[0], last[1] = time.perf_counter(), bool(p.done)
                 say(f"    {n} agents: sim {p.t:6.1f} s, arrived {p.arrived}/{p.agents}, collided {p.collided}")

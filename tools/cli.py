@@ -6,10 +6,18 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
-from voronav.world.errors import VoronavError
+from voronav.world.errors import RunNotMadeError, VoronavError
+
+EXIT_MADE, EXIT_BAD_INPUT, EXIT_NOT_MADE, EXIT_INTERRUPTED = 0, 2, 3, 130
+EXIT_CODES = f"""exit codes (every command):
+  {EXIT_MADE:<4} made (a run's success rate is in its summary, not in the code)
+  {EXIT_BAD_INPUT:<4} bad input: a file, option or value; the message names it
+  {EXIT_NOT_MADE:<4} could not be made: a router unreachable, a process that never came up; the message names the logs
+  {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C or SIGTERM); a run's partial summary and recording are kept"""
 
 VARIANT_CHOICES = ("independent", "bvc", "bvc-lag", "congestion", "full", "orca")  # world.scenario.VARIANTS
 
@@ -130,17 +138,27 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     print(format_runtime(result))
     if args.json:
         print(json.dumps(result))
-    return 0 if all(r["ok"] for r in result["rows"]) else 1
+    return EXIT_MADE if all(r["ok"] for r in result["rows"]) else EXIT_NOT_MADE
+
+
+def _num(v, fmt: str) -> str:
+    """A number for the summary, or "-" when the run has none (e.g. no robot ever answered a tick)."""
+    return "-" if v is None else format(v, fmt)
 
 
 def _print_metrics(m: dict, title: str) -> None:
+    partial = bool(m.get("interrupted"))
+    if partial:
+        title += f"\n  INTERRUPTED at {m.get('sim_time') or 0.0:.1f} sim s: partial results (robots still on " \
+                 "their way count as not arrived)"
     rows = [("agents", m["agents"]), ("arrived", m["arrived"]), ("collided", m["collided"]),
-            ("deadlocked", m["deadlocked"]), ("success rate", m["success_rate"]),
+            ("not arrived yet" if partial else "deadlocked", m["deadlocked"]),
+            ("success rate (partial)" if partial else "success rate", m["success_rate"]),
             ("path length (m)", m["path_length"]), ("makespan (s)", m["makespan"]),
             ("mean time to goal (s)", m["mean_time_to_goal"]), ("min separation (m)", m["min_separation"]),
             ("replans", m["replans"]), ("bookings granted/denied", f"{m['bookings_granted']}/{m['bookings_denied']}"),
-            ("agent tick p50/p99 (ms)", f"{m['tick_p50_ms']:.2f}/{m['tick_p99_ms']:.2f}"),
-            ("sim / wall time (s)", f"{m['sim_time']:.1f} / {m['wall_time']:.1f}")]
+            ("agent tick p50/p99 (ms)", f"{_num(m.get('tick_p50_ms'), '.2f')}/{_num(m.get('tick_p99_ms'), '.2f')}"),
+            ("sim / wall time (s)", f"{_num(m.get('sim_time'), '.1f')} / {_num(m.get('wall_time'), '.1f')}")]
     print(title)
     for k, v in rows:
         if isinstance(v, float):
@@ -194,7 +212,7 @@ def _resolve_scenario(args: argparse.Namespace):
     return replace(sc, channel=chan) if chan is not sc.channel else sc
 
 
-def _install_stop() -> "threading.Event":
+def _install_stop() -> threading.Event:
     """An event set by SIGINT or SIGTERM (the process then ends its loop cleanly)."""
     import signal
     import threading
@@ -205,50 +223,107 @@ def _install_stop() -> "threading.Event":
     return stop
 
 
-def _finish_run(sc, m: dict, mcap: Path | None, args: argparse.Namespace, how: str) -> int:
-    """Print the summary, write the trajectories PNG next to the MCAP, JSON on the last line."""
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; polled by the in-process loop. The handler only assigns an attribute: it never
+    takes a lock, so a second signal arriving while the first is handled cannot deadlock it."""
+
+    def __init__(self) -> None:
+        self.set = False
+
+    def __call__(self) -> bool:
+        return self.set
+
+    def install(self) -> dict:
+        import signal
+
+        def handler(_signum, _frame) -> None:
+            self.set = True
+
+        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _output_paths(args: argparse.Namespace, default_mcap: Path) -> tuple[Path, Path]:
+    """The recording (``-o``) and the paths picture (``--png``, default next to the recording): never the same
+    file, and ``-o`` is not a picture."""
+    mcap = Path(args.output) if args.output else default_mcap
+    if mcap.suffix.lower() in (".png", ".gif", ".jpg", ".jpeg", ".svg", ".pdf"):
+        raise VoronavError(f"-o {args.output}: -o names the recording (RUN.mcap); for the picture of the paths "
+                           f"use --png {args.output}")
+    if mcap.suffix.lower() != ".mcap":
+        raise VoronavError(f"-o {args.output}: the recording's name must end in .mcap")
+    png = Path(args.png) if args.png else mcap.with_suffix(".png")
+    if png.suffix.lower() != ".png":
+        raise VoronavError(f"--png {args.png}: the picture's name must end in .png")
+    if png.absolute() == mcap.absolute():
+        raise VoronavError(f"--png {args.png}: the picture and the recording would be the same file")
+    return mcap, png
+
+
+def _finish_run(sc, m: dict, mcap: Path | None, png: Path, args: argparse.Namespace, how: str) -> int:
+    """Print the summary, write the trajectories PNG, JSON on the last line; 130 for an interrupted run (whose
+    partial summary, recording and picture are still written)."""
     if mcap is not None and mcap.exists():
         from voronav.tools.plots import run_figure
 
-        png = run_figure(mcap, mcap.with_suffix(".png"))
-        m["png"] = str(png)
+        m["png"] = str(run_figure(mcap, png))
     _print_metrics(m, f"{sc.name}: {len(sc.agents)} agents, variant {m.get('variant')} ({how})")
     for key in ("mcap", "png"):
         if m.get(key):
             print(f"wrote {m[key]}")
     if args.json:
         print(json.dumps(m))
-    return 0
+    return EXIT_INTERRUPTED if m.get("interrupted") else EXIT_MADE
+
+
+def _check_variant_available(variant: str) -> None:
+    """A variant whose optional dependency is missing fails here, before any run or process starts."""
+    if variant == "orca":
+        from voronav.agent.orca import require_pyrvo
+
+        require_pyrvo()
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from voronav.tools.progress import RunProgress
 
     sc = _resolve_scenario(args)
+    _check_variant_available(sc.planner.variant)
     if args.inprocess:
         from voronav.tools.inprocess import run_recorded
 
-        mcap = Path(args.output) if args.output else Path("runs") / f"{sc.name}-{len(sc.agents)}-inprocess.mcap"
-        with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
-            _, m = run_recorded(sc, mcap, progress=bar.update)
-        return _finish_run(sc, m, mcap, args, "in-process")
+        mcap, png = _output_paths(args, Path("runs") / f"{sc.name}-{len(sc.agents)}-inprocess.mcap")
+        stop = _StopFlag()
+        previous = stop.install()
+        try:
+            with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
+                bar.starting("building the lattice and checking every goal is reachable")
+                _, m = run_recorded(sc, mcap, progress=bar.update, should_stop=stop)
+        finally:
+            import signal
+
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        return _finish_run(sc, m, mcap, png, args, "in-process")
 
     from voronav.tools.orchestrator import FleetOptions, run_fleet
 
-    opts = FleetOptions(mode=args.mode, mcap=Path(args.output) if args.output else None, connect=args.connect,
-                        run=args.run)
-    with RunProgress(sc.time_limit, len(sc.agents), disable=args.quiet) as bar:
-        fr = run_fleet(sc, opts, on_progress=lambda p: bar.update(p.t, p.arrived, p.collided))
+    run_id = args.run
+    mcap, png = _output_paths(args, Path("runs") / f"{run_id or 'RUN'}.mcap")
+    opts = FleetOptions(mode=args.mode, mcap=mcap if args.output else None, connect=args.connect, run=run_id)
+    with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
+        bar.starting("checking the scenario and warming the lattice cache")
+        fr = run_fleet(sc, opts, on_progress=lambda p: bar.update(p.t, p.arrived, p.collided),
+                       on_live=lambda live, n: bar.starting(f"{live}/{n} agents live"))
     m = dict(fr.summary)
     m["agents_live_after"] = fr.live_after
-    if fr.interrupted:
-        print(f"voronav: interrupted; partial recording in {m.get('mcap')}", file=sys.stderr)
-        return 130
-    if not m.get("ok"):
-        print(f"voronav: error: the run could not be made: {m.get('error', m.get('end_reason'))}",
-              file=sys.stderr)
-        return 3
-    return _finish_run(sc, m, Path(m["mcap"]), args, f"{len(sc.agents)} agent processes, {args.mode}")
+    if not m.get("ok") and not m.get("interrupted"):
+        raise RunNotMadeError(f"the run could not be made: {m.get('error', m.get('end_reason'))}")
+    if not m.get("mcap"):  # interrupted before the world started recording
+        print("voronav: interrupted before the run started; nothing was recorded", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if not args.output and not args.png:
+        png = Path(m["mcap"]).with_suffix(".png")
+    return _finish_run(sc, m, Path(m["mcap"]), png, args, f"{len(sc.agents)} agent processes, {args.mode}")
 
 
 def cmd_world(args: argparse.Namespace) -> int:
@@ -303,6 +378,8 @@ def _csv_list(conv, name: str):
 def cmd_sweep(args: argparse.Namespace) -> int:
     from voronav.tools.sweep import expand_grid, format_summary, run_sweep, write_summary
 
+    for variant in args.variants:
+        _check_variant_available(variant)
     points = expand_grid(envs=args.env, agents=args.agents, spacings=args.spacing, variants=args.variants,
                          delays=args.delay, beacon_delays=args.beacon_delay, resv_delays=args.resv_delay,
                          jitters=args.jitter, losses=args.loss, seeds=args.seeds)
@@ -332,10 +409,11 @@ def cmd_summary(args: argparse.Namespace) -> int:
     rows = read_rows(src)
     if args.markdown:
         print(markdown_table(rows, across=args.across))
-        return 0
-    out = write_summary(rows, src.with_name(src.stem + "-summary.csv"))
-    print(format_summary(rows))
-    print(f"{len(rows)} runs in {src}\nwrote {out}")
+    else:
+        print(format_summary(rows))
+        print(f"{len(rows)} runs in {src}")
+    if args.output:
+        print(f"wrote {write_summary(rows, Path(args.output))}")
     return 0
 
 
@@ -370,8 +448,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    from voronav.tools.animate import animate_run
     from tqdm import tqdm
+
+    from voronav.tools.animate import animate_run
 
     bar = tqdm(unit="frame", disable=args.quiet, file=sys.stderr, desc="animate")
 
@@ -388,15 +467,13 @@ def cmd_animate(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import zenoh
 
-    from voronav.world.bus import BusError, zenoh_config
+    from voronav.world.bus import zenoh_config, zenoh_reason
 
     stop = _install_stop()
     try:
         session = zenoh.open(zenoh_config(mode="router", listen=args.listen))
-    except BusError:
-        raise
-    except Exception as exc:  # zenoh says why (port taken, bad address)
-        raise VoronavError(f"cannot listen on {args.listen}: {exc}") from None
+    except zenoh.ZError as exc:  # zenoh says why (port taken, bad address)
+        raise RunNotMadeError(f"cannot listen on {args.listen}: {zenoh_reason(exc)}") from None
     with session:
         print(f"voronav router: listening on {args.listen} (Ctrl-C to stop)", flush=True)
         while not stop.wait(0.5):
@@ -419,6 +496,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     m = recompute_metrics(run).to_dict()
     m["variant"] = run.config.get("variant")
     m["mcap"] = str(args.mcap)
+    m["end_reason"] = run.summary.get("end_reason")
+    m["interrupted"] = run.summary.get("end_reason") == "interrupted" or bool(run.summary.get("interrupted"))
     sc = run.scenario
     _print_metrics(m, f"{args.mcap}: {sc.name}, {len(sc.agents)} agents, variant {m['variant']} "
                       f"(recomputed from the recording)")
@@ -430,6 +509,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_table(args: argparse.Namespace) -> int:
     from voronav.tools.table import format_table, run_table
 
+    for variant in args.variants.split(","):
+        _check_variant_available(variant.strip())
     rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.quiet,
                      processes=not args.inprocess, folder=Path(args.output))
     print(format_table(rows))
@@ -439,8 +520,12 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from voronav import __version__
+
     parser = argparse.ArgumentParser(prog="voronav", description="Dense multi-robot navigation: lattice planning, "
-                                     "Buffered Voronoi Cells, congestion replanning, corridor reservation.")
+                                     "Buffered Voronoi Cells, congestion replanning, corridor reservation.",
+                                     epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"voronav {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     scen = sub.add_parser("scenario", help="inspect a scenario").add_subparsers(dest="action", required=True)
@@ -469,8 +554,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", metavar="ENDPOINT", help="use this Zenoh router (tcp/HOST:PORT) instead of an "
                    "embedded one")
     p.add_argument("--run", help="run id (default: scenario-agents-time-random)")
-    p.add_argument("-o", "--output", metavar="RUN.mcap", help="MCAP file (default runs/<run>.mcap); the "
-                   "trajectories PNG goes next to it")
+    p.add_argument("-o", "--output", metavar="RUN.mcap", help="the recording (default runs/<run>.mcap; in-process "
+                   "runs/<scenario>-<N>-inprocess.mcap)")
+    p.add_argument("--png", metavar="PATHS.png", help="the picture of every robot's path (default: next to the "
+                   "recording, RUN.png)")
     p.add_argument("--json", action="store_true", help="also print the metrics as one JSON object on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress bar (it goes to stderr)")
     _channel_args(p)
@@ -478,12 +565,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("world", help="the world process (physics, radio, recording) of one run")
     p.add_argument("scenario", nargs="?", help="built-in name or TOML path (or --resolved)")
-    p.add_argument("--agents", type=_positive_int)
-    p.add_argument("--spacing", type=_positive_float)
-    p.add_argument("--variant", choices=VARIANT_CHOICES)
-    p.add_argument("--seed", type=int)
+    p.add_argument("--agents", type=_positive_int, help="agent count (generator-based agents only)")
+    p.add_argument("--spacing", type=_positive_float, help="vertical spacing of the rows, m (generator only)")
+    p.add_argument("--variant", choices=VARIANT_CHOICES, help="method, ablation or baseline (default: the "
+                   "scenario's)")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--resolved", metavar="FILE", help="a resolved scenario as JSON (what voronav run writes)")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (default, deterministic) or paced by the wall clock")
     p.add_argument("--mcap", help="record the run to this MCAP file")
     p.add_argument("--start-timeout", type=_positive_float, default=180.0,
                    help="s to wait for every agent and the reservation service (default 180)")
@@ -522,9 +611,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_positive_int, help="runs at a time (default: every core; 1 with --processes)")
     p.add_argument("--processes", action="store_true", help="run each as a fleet of processes over Zenoh")
     p.add_argument("--no-mcap", action="store_true", help="do not record the runs")
-    p.add_argument("-o", "--output", default="runs/sweep.csv", help="the CSV (appended; resumes)")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("-o", "--output", default="runs/sweep.csv", help="the CSV (appended; resumes); the runs' MCAP "
+                   "files go in a folder of the same name, the summary next to it (default runs/sweep.csv)")
+    p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (it goes to stderr)")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("summary", help="a finished sweep's summary over seeds, as text or a Markdown table")
@@ -534,12 +624,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "of --across")
     p.add_argument("--across", default="beacon_delay_ms",
                    help="the parameter whose values are the columns (default beacon_delay_ms; e.g. loss)")
+    p.add_argument("-o", "--output", metavar="SUMMARY.csv", help="also write the summary as CSV to this file")
     p.set_defaults(func=cmd_summary)
 
     p = sub.add_parser("rescore", help="fill a sweep CSV's missing metric columns from its runs' recordings")
     p.add_argument("source", help="a sweep .csv")
     p.add_argument("--jobs", type=_positive_int, help="runs at a time (default: every core)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (it goes to stderr)")
     p.set_defaults(func=cmd_rescore)
 
     p = sub.add_parser("plot", help="PNGs from a sweep CSV, or the paths of a recorded run")
@@ -551,8 +642,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mcap", help="the run's .mcap file")
     p.add_argument("-o", "--output", required=True, help="a .gif (or .mp4 with ffmpeg)")
     p.add_argument("--every", type=_positive_float, default=0.5, help="sim seconds per frame (default 0.5)")
-    p.add_argument("--fps", type=_positive_int, default=10)
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--fps", type=_positive_int, default=10, help="frames per second of the animation (default 10)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (it goes to stderr)")
     p.set_defaults(func=cmd_animate)
 
     p = sub.add_parser("router", help="a Zenoh router for runs spread over several machines")
@@ -579,7 +670,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks that print figures").add_subparsers(dest="what", required=True)
     p = bench.add_parser("planner", help="lattice build, cost-to-go, path extraction, successor lookup, ARA*")
-    p.add_argument("--scenario", default="env1")
+    p.add_argument("--scenario", default="env1", help="built-in name or TOML path (default env1)")
     p.add_argument("--resolution", type=_positive_float, help="lattice resolution, m (default: the scenario's)")
     p.add_argument("--runs", type=_positive_int, default=5, help="runs per figure (medians are reported)")
     p.add_argument("--ara-queries", type=_positive_int, default=3, help="ARA* queries to time")
@@ -598,7 +689,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "machine's available memory falls below this (default 1024; 0: never)")
     p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p.set_defaults(func=cmd_bench_runtime)
+    _with_exit_codes(parser)
     return parser
+
+
+def _with_exit_codes(parser: argparse.ArgumentParser) -> None:
+    """Every command's --help ends with the one exit-code table."""
+    parser.epilog = EXIT_CODES
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                _with_exit_codes(child)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -619,10 +721,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except VoronavError as exc:
         print(f"voronav: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     except KeyboardInterrupt:
         print("voronav: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # the reader went away (`voronav report ... | head`): not an error of ours
         try:
             sys.stdout = open(os.devnull, "w")  # so the interpreter's final flush does not raise again

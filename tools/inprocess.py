@@ -11,6 +11,7 @@ The run ends when every robot has arrived, at the time limit, or once every robo
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from voronav.agent.stepper import AgentStepper
 from voronav.reservation.batch import handle_batch
 from voronav.reservation.table import ReservationTable
 from voronav.world.corridors import detect_corridors
-from voronav.world.fleet import FleetSim, Sink
+from voronav.world.fleet import INTERRUPTED, FleetSim, Sink
 from voronav.world.messages import RequestBatch, StepReply
 from voronav.world.metrics import RunMetrics
 from voronav.world.recording import scene_every
@@ -49,9 +50,11 @@ class RunResult:
 
 def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=None, stop_when_stalled: bool = True,
                   stall_window: float = 30.0, config: AgentConfig | None = None,
-                  sink: Sink | None = None) -> RunResult:
+                  sink: Sink | None = None, should_stop: Callable[[], bool] | None = None) -> RunResult:
     """Run a scenario with every core in this process; ``progress(t, arrived, collided)`` is called once per
-    simulated second when given; ``sink`` records the run (e.g. an MCAP recorder)."""
+    simulated second when given; ``sink`` records the run (e.g. an MCAP recorder). When ``should_stop()``
+    turns true (Ctrl-C) the run ends after the current tick with end reason "interrupted" and its metrics so
+    far."""
     wall0 = time.perf_counter()
     cfg = config or AgentConfig.from_scenario(scenario, variant)
     lattice = scenario_lattice(scenario)
@@ -66,6 +69,9 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     times = [0.0]
     poses = [fleet.state.poses]
     while not fleet.done:
+        if should_stop is not None and should_stop():
+            fleet.end_reason = INTERRUPTED
+            break
         d = fleet.begin_tick()
         if d.requests:
             fleet.service_replies(d.requests, handle_batch(table, RequestBatch(d.t, d.requests)))
@@ -84,8 +90,8 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
                      {i: s.core.replans for i, s in steppers.items()}, fleet.end_reason)
 
 
-def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None,
-                 progress=None) -> tuple[RunResult | None, dict]:
+def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None, progress=None,
+                 should_stop: Callable[[], bool] | None = None) -> tuple[RunResult | None, dict]:
     """``run_inprocess`` recorded to ``mcap``; (the result, the summary written to the file). The file is
     finished even when the run raises (the result is then None and the exception propagates)."""
     from voronav.world.recording import RunRecorder
@@ -97,9 +103,11 @@ def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None,
     result = None
     summary: dict = {}
     try:
-        result = run_inprocess(scenario, progress=progress, sink=recorder)
+        result = run_inprocess(scenario, progress=progress, sink=recorder, should_stop=should_stop)
     finally:
         summary = {} if result is None else {**result.metrics.to_dict(), "end_reason": result.end_reason}
-        summary.update({"ok": result is not None, "variant": scenario.planner.variant, "mcap": str(mcap)})
+        interrupted = result is not None and result.end_reason == INTERRUPTED
+        summary.update({"ok": result is not None and not interrupted, "interrupted": interrupted,
+                        "variant": scenario.planner.variant, "mcap": str(mcap)})
         recorder.finish(summary)
     return result, summary

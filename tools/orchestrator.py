@@ -18,15 +18,15 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import zenoh
 
-from voronav.world.bus import BusError, open_session, zenoh_config
+from voronav.world.bus import BusError, open_session, zenoh_config, zenoh_reason
 from voronav.world.keys import KeyExprError, Keys, check_run_id
-from voronav.world.messages import Progress, decode
+from voronav.world.messages import MessageError, Progress, decode
 from voronav.world.scenario import Scenario, scenario_to_dict
 
 GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
@@ -64,9 +64,9 @@ def open_router(attempts: int = 5) -> tuple[zenoh.Session, str]:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         try:
             return zenoh.open(zenoh_config(mode="router", listen=endpoint)), endpoint
-        except Exception as exc:  # the port was taken in between: try another
+        except zenoh.ZError as exc:  # the port was taken in between: try another
             last = exc
-    raise BusError(f"cannot open an embedded Zenoh router on 127.0.0.1: {last}")
+    raise BusError(f"cannot open an embedded Zenoh router on 127.0.0.1: {zenoh_reason(last) if last else '?'}")
 
 
 def default_run_id(sc: Scenario) -> str:
@@ -124,9 +124,10 @@ class Children:
     def spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         out = open(self.logs / f"{name}.log", "wb")
         self._files.append(out)
+        # the user's working directory is inherited and every path the children get is absolute, so a run works
+        # from any folder and with any install (nothing resolves against the package's location)
         proc = subprocess.Popen([sys.executable, "-m", "voronav", *args], stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, env=child_env(), start_new_session=True,
-                                cwd=str(Path(__file__).resolve().parent.parent))
+                                stdin=subprocess.DEVNULL, env=child_env(), start_new_session=True)
         self.procs[name] = proc
         return proc
 
@@ -149,7 +150,7 @@ class Children:
     def wait_all(self, timeout: float) -> None:
         """Let the children exit by themselves (they do when the result is published); then end stragglers."""
         deadline = time.monotonic() + timeout
-        for name, p in self.procs.items():
+        for p in self.procs.values():
             try:
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -162,15 +163,19 @@ class Children:
 
 
 def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progress], None] | None = None,
+              on_live: Callable[[int, int], None] | None = None,
               log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> FleetRun:
-    """Run ``sc`` as processes (see the module docstring)."""
+    """Run ``sc`` as processes (see the module docstring). ``on_live(live, n)`` is called while the agents come
+    up; ``on_progress`` with the world's progress once it ticks. When the run could not be made, the recording
+    is removed and only the logs folder (named in the summary's error) is left."""
     from voronav.agent.navigation import check_reachable, scenario_lattice
 
     check_reachable(sc, scenario_lattice(sc))  # also warms the lattice cache for the agents
     run = check_run_id(opts.run) if opts.run else default_run_id(sc)
     keys = Keys(run)
-    mcap = Path(opts.mcap) if opts.mcap else Path("runs") / f"{run}.mcap"
-    logs = Path(opts.logs) if opts.logs else mcap.with_suffix(".logs")
+    shown = Path(opts.mcap) if opts.mcap else Path("runs") / f"{run}.mcap"  # as the user named it
+    mcap = shown.absolute()
+    logs = (Path(opts.logs) if opts.logs else mcap.with_suffix(".logs")).absolute()
     logs.mkdir(parents=True, exist_ok=True)
     resolved = logs / "scenario.json"
     resolved.write_text(json.dumps(scenario_to_dict(sc)))
@@ -197,7 +202,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     def on_prog(sample) -> None:
         try:
             p = decode(bytes(sample.payload), Progress)
-        except Exception:
+        except MessageError:
             return
         if on_progress is not None:
             on_progress(p)
@@ -208,6 +213,8 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
                 live.add(keys.robot_of(str(sample.key_expr)))
             except KeyExprError:
                 return
+            if on_live is not None:
+                on_live(len(live), n)
             if len(live) == n and not live_at:
                 live_at.append(time.monotonic())
 
@@ -280,6 +287,14 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     if not result:
         result = {"ok": False, "error": f"the world ended without a result (exit code {codes.get('world')}); "
                                         f"see {logs / 'world.log'}"}
-    result.setdefault("mcap", str(mcap))
+    if interrupted.is_set():
+        result["interrupted"] = True
+    made = bool(result.get("ok")) or (bool(result.get("interrupted")) and mcap.exists())
+    if made:
+        result["mcap"] = str(shown)
+    else:
+        mcap.unlink(missing_ok=True)  # a run that was not made leaves only its logs behind
+        result.pop("mcap", None)
+        result["logs"] = str(logs)
     return FleetRun(result, run, endpoint, codes, pids, (live_at[0] - t_spawn) if live_at else None,
                     interrupted.is_set(), rss, pss)

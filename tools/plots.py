@@ -8,7 +8,8 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only; no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import Circle, Polygon as MplPolygon  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+from matplotlib.patches import Polygon as MplPolygon
 
 from voronav.world.corridors import Corridor  # noqa: E402
 from voronav.world.geometry import WorldMap  # noqa: E402

@@ -15,21 +15,21 @@ import itertools
 import math
 import multiprocessing
 import os
-import sys
 import time
+from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
-from voronav.world.errors import VoronavError
+from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.metrics import RunMetrics
 from voronav.world.scenario import VARIANTS, Scenario, load_scenario
 
 PARAMS = ("env", "agents", "spacing", "variant", "beacon_delay_ms", "resv_delay_ms", "jitter_ms", "loss", "seed")
 METRICS = tuple(f.name for f in fields(RunMetrics))
-COLUMNS = ("run_id", *PARAMS, *(m for m in METRICS if m not in PARAMS), "collided_fraction", "deadlocked_fraction", "end_reason", "runner",
-           "mcap", "run_wall_s")
+COLUMNS = ("run_id", *PARAMS, *(m for m in METRICS if m not in PARAMS), "collided_fraction", "deadlocked_fraction",
+           "end_reason", "runner", "mcap", "run_wall_s")
 # tables and figures list the variants in the method's ablation order, then the baselines
 VARIANT_ORDER = ("full", "congestion", "bvc-lag", "bvc", "orca", "independent")
 SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "robot_contact",
@@ -133,7 +133,7 @@ def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> 
 
         fr = run_fleet(sc, FleetOptions(mcap=mcap or Path(folder) / f"{point.run_id}.mcap"))
         if not fr.summary.get("ok"):
-            raise VoronavError(f"{point.run_id}: the run could not be made: {fr.summary.get('error')}")
+            raise RunNotMadeError(f"{point.run_id}: the run could not be made: {fr.summary.get('error')}")
         metrics = {k: fr.summary.get(k) for k in METRICS}
         end, runner = fr.summary.get("end_reason", ""), "processes"
         mcap = Path(fr.summary["mcap"])
@@ -188,7 +188,7 @@ def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, p
               record: bool = True, progress: bool = True,
               on_row: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
     """Run every point not already in ``out`` (appending a row as each finishes); (all rows, runs made now)."""
-    from tqdm import tqdm
+    from voronav.tools.progress import make_bar
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -205,8 +205,7 @@ def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, p
     if not new_file:
         _upgrade_header(out)
     jobs = jobs or (1 if processes else (os.cpu_count() or 1))
-    bar = tqdm(total=len(points), initial=len(points) - len(todo), unit="run", disable=not progress,
-               file=sys.stderr, desc="sweep")
+    bar = make_bar(len(points), initial=len(points) - len(todo), unit="run", disable=not progress, desc="sweep")
     made = 0
     with open(out, "a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
@@ -272,7 +271,7 @@ def rescore(path: Path, *, jobs: int | None = None, progress: bool = True) -> tu
     run's metrics from its MCAP. Columns that have values are kept. Returns (rows filled, rows without a
     recording, run ids whose recomputed outcome (arrived, collided, deadlocked, SR) differs from the
     CSV's)."""
-    from tqdm import tqdm
+    from voronav.tools.progress import make_bar
 
     path = Path(path)
     if not path.is_file():
@@ -282,7 +281,7 @@ def rescore(path: Path, *, jobs: int | None = None, progress: bool = True) -> tu
     want = [i for i, r in enumerate(raw)
             if recorded[i] and any(r.get(m, "") == "" for m in METRICS if m not in PARAMS)]
     differ: list[str] = []
-    bar = tqdm(total=len(want), unit="run", disable=not progress, file=sys.stderr, desc="rescore")
+    bar = make_bar(len(want), unit="run", disable=not progress, desc="rescore")
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=jobs or os.cpu_count() or 1, mp_context=ctx) as pool:
         for i, metrics in zip(want, pool.map(_metrics_of, [raw[i]["mcap"] for i in want])):
@@ -344,13 +343,14 @@ def format_summary(rows: list[dict]) -> str:
     lines = [f"{'env':<6}{'n':>4}{'sp':>4} {'variant':<12}{'bd':>6}{'rd':>6}{'jit':>5}{'loss':>6}{'seeds':>6}"
              f"{'SR':>12}{'collided':>12}{'deadlocked':>12}{'path m':>8}"]
     for s in summarize(rows):
-        def ms(m):
+        def ms(m, s=s):
             if s[f"{m}_mean"] is None:
                 return "-"
             return f"{s[f'{m}_mean']:.2f}±{s[f'{m}_std']:.2f}"
         env = Path(s["env"]).stem if str(s["env"]).endswith(".toml") else s["env"]
         path = f"{s['path_length_mean']:.1f}" if s["path_length_mean"] is not None else "-"
-        lines.append(f"{env:<6}{s['agents'] or '-':>4}{s['spacing'] or '-':>4} {s['variant']:<12}{s['beacon_delay_ms']:>6g}"
+        lines.append(f"{env:<6}{s['agents'] or '-':>4}{s['spacing'] or '-':>4} {s['variant']:<12}"
+                     f"{s['beacon_delay_ms']:>6g}"
                      f"{s['resv_delay_ms']:>6g}{s['jitter_ms']:>5g}{s['loss']:>6g}{s['seeds']:>6}"
                      f"{ms('success_rate'):>12}{ms('collided_fraction'):>12}{ms('deadlocked_fraction'):>12}"
                      f"{path:>8}")

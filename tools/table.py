@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import sys
-from pathlib import Path
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from pathlib import Path
 
-from voronav.world.errors import VoronavError
+from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.scenario import VARIANTS
 
 
@@ -128,7 +127,7 @@ def _one_fleet(env: str, spacing: float, agents: int, variant: str, folder: Path
     sc = load_scenario(env, agents=agents, spacing=spacing, variant=variant)
     fr = run_fleet(sc, FleetOptions(mcap=folder / f"{env}-{spacing:g}m-{agents}-{variant}.mcap"))
     if not fr.summary.get("ok"):
-        raise VoronavError(f"{env} {spacing:g} m {agents} agents {variant}: the run could not be made: "
+        raise RunNotMadeError(f"{env} {spacing:g} m {agents} agents {variant}: the run could not be made: "
                            f"{fr.summary.get('error', fr.summary.get('end_reason'))}")
     return {k: v for k, v in fr.summary.items()}
 
@@ -138,7 +137,7 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
     """Run the chosen rows of Table I for the chosen variants with a progress bar: in-process, ``jobs`` runs at
     a time, or (``processes``) each run as a fleet of processes, one run at a time (a fleet uses every core),
     recorded to ``folder``."""
-    from tqdm import tqdm
+    from voronav.tools.progress import make_bar
 
     chosen = [v.strip() for v in variants.split(",") if v.strip()]
     bad = [v for v in chosen if v not in VARIANTS]
@@ -147,7 +146,7 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
     work = [(r.env, r.spacing, r.agents, v) for r in _parse_rows(only) for v in chosen]
     work.sort(key=lambda w: -w[2])  # the longest runs first keeps both workers busy to the end
     results: dict[tuple[str, float, int, str], dict] = {}
-    bar = tqdm(total=len(work), unit="run", disable=not progress, file=sys.stderr)
+    bar = make_bar(len(work), unit="run", desc="table", disable=not progress)
     if processes:
         folder = Path(folder or "runs/table")
         for w in work:

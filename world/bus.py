@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 import threading
 import time
 from collections import Counter
@@ -15,22 +16,57 @@ from typing import Any
 
 import zenoh
 
-from voronav.world.errors import VoronavError
+from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.messages import MessageError, decode
 
-_ENDPOINT = re.compile(r"^(tcp|udp|quic|tls)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+_ENDPOINT = re.compile(r"^(tcp|udp|quic|tls)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):(\d+)$")
+_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")  # zenoh's errors end with the Rust source line
+PROBE_TIMEOUT = 2.0  # s: a TCP router that does not accept a connection by then is reported unreachable
 
 
 class BusError(VoronavError):
     """A bus endpoint, session or peer problem (bad endpoint, router unreachable, service missing)."""
 
 
+class RouterUnreachableError(BusError, RunNotMadeError):
+    """A well-formed endpoint with no Zenoh router answering there (exit 3: the run could not be made)."""
+
+
 def check_endpoint(endpoint: str) -> str:
-    """``endpoint`` if it looks like ``tcp/HOST:PORT``, else BusError naming the problem."""
+    """``endpoint`` if it looks like ``tcp/HOST:PORT`` with a port in 1..65535, else BusError naming the
+    problem."""
     m = _ENDPOINT.match(str(endpoint))
-    if not m or not 0 < int(m.group(3)) < 65536:
+    if not m:
         raise BusError(f"endpoint {endpoint!r} is not valid: expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447")
+    port = int(m.group(3))
+    if not 0 < port < 65536:
+        raise BusError(f"endpoint {endpoint!r}: port {port} is out of range (1-65535)")
     return endpoint
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """A zenoh error as one line for people: without the Rust source path it ends with."""
+    text = " ".join(str(exc).split())
+    return _RUST_LOCATION.sub("", text).rstrip(" .") or type(exc).__name__
+
+
+def probe_router(endpoint: str, timeout: float = PROBE_TIMEOUT) -> None:
+    """RouterUnreachableError unless a TCP connection to ``endpoint``'s host and port opens within ``timeout``:
+    a refused or silent port is named in one line within seconds, instead of zenoh's retries ending in a Rust
+    path. Other protocols are left to zenoh."""
+    m = _ENDPOINT.match(check_endpoint(endpoint))
+    if m.group(1) != "tcp":
+        return
+    host = m.group(2).strip("[]")
+    try:
+        with socket.create_connection((host, int(m.group(3))), timeout=timeout):
+            pass
+    except TimeoutError:
+        raise RouterUnreachableError(f"cannot reach the Zenoh router at {endpoint}: no answer within "
+                                     f"{timeout:g} s") from None
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise RouterUnreachableError(f"cannot reach the Zenoh router at {endpoint}: {reason.lower()}") from None
 
 
 def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode: str = "client") -> zenoh.Config:
@@ -50,13 +86,17 @@ def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode:
     return conf
 
 
-def open_session(connect: str) -> zenoh.Session:
-    """A client session on the router at ``connect``; BusError when it cannot be reached."""
-    check_endpoint(connect)
+def open_session(connect: str, *, probe: bool = True) -> zenoh.Session:
+    """A client session on the router at ``connect``; RouterUnreachableError (one line) when it cannot be
+    reached. ``probe`` first checks that the port accepts a connection (fast, clear failure)."""
+    if probe:
+        probe_router(connect)
+    else:
+        check_endpoint(connect)
     try:
         return zenoh.open(zenoh_config(connect=connect))
-    except Exception as exc:  # zenoh raises ZError with the reason
-        raise BusError(f"cannot reach the Zenoh router at {connect}: {exc}") from None
+    except zenoh.ZError as exc:
+        raise RouterUnreachableError(f"cannot reach the Zenoh router at {connect}: {zenoh_reason(exc)}") from None
 
 
 class Inbox:
@@ -73,10 +113,9 @@ class Inbox:
             data = data.payload
         try:
             return decode(bytes(data), expected)
-        except (MessageError, TypeError, ValueError) as exc:
+        except (MessageError, TypeError, ValueError):
             with self._lock:
                 self.dropped[where or expected.TAG] += 1
-            self.last_error = str(exc)
             return None
 
     def drop(self, where: str) -> None:

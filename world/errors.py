@@ -4,7 +4,20 @@ from __future__ import annotations
 
 
 class VoronavError(Exception):
-    """Base of every error voronav raises on purpose."""
+    """Base of every error voronav raises on purpose. ``exit_code`` is what the CLI exits with (2: bad input)."""
+
+    exit_code = 2
+
+
+class RunNotMadeError(VoronavError):
+    """The input was valid but the run could not be made: a router that cannot be reached, a process that never
+    came up, a world that ended without a result. The CLI exits 3."""
+
+    exit_code = 3
+
+
+class MissingExtraError(VoronavError):
+    """An optional dependency is not installed; the message says which extra installs it (bad input: exit 2)."""
 
 
 class ScenarioError(VoronavError):

@@ -21,21 +21,32 @@ stalled.
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping, Protocol
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from voronav.world.channel import make_channels
 from voronav.world.keys import cell_of, cell_size_for
-from voronav.world.messages import (STOPPED, Beacon, CellBatch, ReplyBatch, ReservationReply, ReservationRequest, RobotState,
-                            StepReply, Tick)
+from voronav.world.messages import (
+    STOPPED,
+    Beacon,
+    CellBatch,
+    ReplyBatch,
+    ReservationReply,
+    ReservationRequest,
+    RobotState,
+    StepReply,
+    Tick,
+)
 from voronav.world.metrics import MetricsRecorder, RunMetrics
 from voronav.world.scenario import Scenario
 from voronav.world.sim import Event, StallDetector, WorldState, world_from_scenario
 
 SERVICE = -1  # the reservation service's address on the reservation channel
+INTERRUPTED = "interrupted"  # the end reason of a run stopped from outside (Ctrl-C, SIGTERM)
 
 
 @dataclass
@@ -54,7 +65,7 @@ class Deliveries:
 class Sink(Protocol):
     """Where a run is recorded (an MCAP writer); every method is optional to act on."""
 
-    def on_tick(self, fleet: "FleetSim", deliveries: Deliveries, steps: Mapping[int, StepReply],
+    def on_tick(self, fleet: FleetSim, deliveries: Deliveries, steps: Mapping[int, StepReply],
                 events: list[Event]) -> None: ...
 
     def on_service(self, t: float, requests: list[ReservationRequest], result: ReplyBatch) -> None: ...

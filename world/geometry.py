@@ -79,7 +79,8 @@ class WorldMap:
     def __post_init__(self) -> None:
         xmin, ymin, xmax, ymax = self.bounds
         if not (xmax > xmin and ymax > ymin):
-            raise ScenarioError(f"map bounds must have xmax > xmin and ymax > ymin, got {self.bounds}", key="map.bounds")
+            raise ScenarioError(f"map bounds must have xmax > xmin and ymax > ymin, got {self.bounds}",
+                                key="map.bounds")
         for k, poly in enumerate(self.obstacles):
             if not isinstance(poly, Polygon) or poly.is_empty or not poly.is_valid or poly.area <= 0:
                 raise ScenarioError(f"obstacle {k} is not a valid polygon with positive area", key="map.obstacles")

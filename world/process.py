@@ -19,18 +19,27 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import zenoh
 
 from voronav.world.bus import Inbox, open_session
 from voronav.world.corridors import detect_corridors
-from voronav.world.fleet import Deliveries, FleetSim
+from voronav.world.fleet import INTERRUPTED, Deliveries, FleetSim
 from voronav.world.keys import KeyExprError, Keys, cell_size_for
-from voronav.world.messages import (ERROR, Progress, ReplyBatch, RequestBatch, ReservationReply, StepReply, decode,
-                            encode)
+from voronav.world.messages import (
+    ERROR,
+    Progress,
+    ReplyBatch,
+    RequestBatch,
+    ReservationReply,
+    StepReply,
+    decode,
+    encode,
+)
 from voronav.world.recording import scene_every
 from voronav.world.scenario import Scenario, scenario_to_dict
 
@@ -87,7 +96,8 @@ class WorldShell:
         self.timing: list[tuple[float, float, float]] = []  # per tick: publish, wait for replies, step (s)
         self.stop = threading.Event()
         self.info = {"scenario": scenario_to_dict(scenario), "mode": opts.mode,
-                     "cell_size": cell_size_for(scenario.robot.sensing_radius), "subscribe_radius": subscribe_radius(scenario),
+                     "cell_size": cell_size_for(scenario.robot.sensing_radius),
+                     "subscribe_radius": subscribe_radius(scenario),
                      "telemetry": opts.telemetry, "bvc_every": scene_every(scenario.dt), "run": keys.run}
         self._info_bytes = json.dumps(self.info)
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -241,7 +251,7 @@ class WorldShell:
             if fleet.k % fleet.per_second == 0 or fleet.done:
                 self._progress(fleet)
         if self.stop.is_set() and not fleet.done:
-            fleet.end_reason = "interrupted"
+            fleet.end_reason = INTERRUPTED
         self._progress(fleet)
 
     def _progress(self, fleet: FleetSim) -> None:
@@ -299,7 +309,7 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
                     f"{len(missing)} agents never became live (e.g. {missing[:5]})" if missing
                     else "the reservation service never became live")
                 log(f"voronav world: {why}")
-                summary = {"ok": False, "error": why, "run": run}
+                summary = {"ok": False, "error": why, "run": run, "interrupted": shell.stop.is_set()}
                 shell.publish_result(summary)
                 return summary
             live_at = time.perf_counter() - wall0
@@ -312,7 +322,8 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
             fleet = FleetSim(scenario, stall_window=opts.stall_window, sink=recorder)
             shell.run(fleet)
             metrics = fleet.finish(time.perf_counter() - wall0)
-            summary = {"ok": fleet.end_reason != "interrupted", **metrics.to_dict(),
+            interrupted = fleet.end_reason == INTERRUPTED
+            summary = {"ok": not interrupted, "interrupted": interrupted, **metrics.to_dict(),
                        "variant": scenario.planner.variant, "end_reason": fleet.end_reason, "run": run,
                        "mode": opts.mode, "malformed": shell.inbox.total, "malformed_by_key": dict(
                            shell.inbox.dropped), "service_failures": shell.service_failures,

@@ -46,8 +46,9 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Literal, Mapping, Sequence
+from typing import Literal
 
 import numpy as np
 import shapely
@@ -397,7 +398,8 @@ class World:
         return new, events
 
     def kill(self, state: WorldState, robot_id: int) -> WorldState:
-        """The state with robot ``robot_id`` dead: it stops at once and stays as an obstacle (see :meth:`died_event`)."""
+        """The state with robot ``robot_id`` dead: it stops at once and stays as an obstacle (see
+        :meth:`died_event`)."""
         k = state.index_of(robot_id)
         alive = state.alive.copy()
         v = state.v.copy()

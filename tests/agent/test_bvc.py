@@ -4,8 +4,14 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point
 
-from voronav.agent.bvc import (HalfPlanes, buffered_voronoi_cell, cell_polygon, furthest_inside_along_path,
-                       max_step_inside, paper_printed_cell)
+from voronav.agent.bvc import (
+    HalfPlanes,
+    buffered_voronoi_cell,
+    cell_polygon,
+    furthest_inside_along_path,
+    max_step_inside,
+    paper_printed_cell,
+)
 
 
 # ----------------------------------------------------------------------------------------------- hand cases

@@ -6,8 +6,15 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
-from voronav.agent.control import (ControllerParams, FollowState, UnicycleLimits, follow_path, track, unicycle_step,
-                           wrap_angle)
+from voronav.agent.control import (
+    ControllerParams,
+    FollowState,
+    UnicycleLimits,
+    follow_path,
+    track,
+    unicycle_step,
+    wrap_angle,
+)
 from voronav.agent.planner import Path
 from voronav.world.scenario import RobotSpec
 

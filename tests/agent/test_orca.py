@@ -9,9 +9,18 @@ import pytest
 from voronav.agent.control import UnicycleLimits
 from voronav.agent.core import AgentConfig, AgentCore, Observation
 from voronav.agent.navigation import scenario_lattice
-from voronav.agent.orca import (ORCAObstacles, ORCAParams, counter_clockwise, map_obstacles, orca_velocity,
-                        preferred_velocity, unicycle_from_velocity)
+from voronav.agent.orca import (
+    ORCAObstacles,
+    ORCAParams,
+    counter_clockwise,
+    map_obstacles,
+    orca_velocity,
+    preferred_velocity,
+    require_pyrvo,
+    unicycle_from_velocity,
+)
 from voronav.tools.inprocess import run_inprocess
+from voronav.world.errors import MissingExtraError
 from voronav.world.geometry import WorldMap
 from voronav.world.messages import DRIVING, Beacon, RobotState
 from voronav.world.metrics import validate_run
@@ -94,8 +103,10 @@ def test_a_reused_simulator_gives_what_a_fresh_one_gives():
 
 def test_a_missing_pyrvo_names_the_optional_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "pyrvo", None)
-    with pytest.raises(ImportError, match=r"voronav\[orca\]"):
+    with pytest.raises(MissingExtraError, match=r"pip install 'pyrvo>=0.4'.*\[orca\] extra"):
         orca_velocity((0.0, 0.0), (0.0, 0.0), R, (1.0, 0.0), *NONE, [], 1.0, DT)
+    with pytest.raises(MissingExtraError):
+        require_pyrvo()
 
 
 def test_map_obstacles_are_counter_clockwise_and_close_the_bounds():

@@ -80,7 +80,7 @@ class Fleet:
         """The world's result (bounded wait), after every child has exited by itself."""
         assert self.done.wait(timeout), f"no result within {timeout} s; logs in {self.logs}"
         deadline = time.monotonic() + 30
-        for name, p in self.children.procs.items():
+        for p in self.children.procs.values():
             p.wait(timeout=max(0.1, deadline - time.monotonic()))
         return self.result
 

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 from voronav.tools.orchestrator import child_env, open_router
@@ -12,8 +13,9 @@ ROOM = REPO / "tests" / "data" / "e2e_room.toml"
 
 
 def voronav(*args, timeout=180.0):
-    return subprocess.run([sys.executable, "-m", "voronav", *args], cwd=REPO, env=child_env(),
-                          capture_output=True, text=True, timeout=timeout)
+    with tempfile.TemporaryDirectory() as elsewhere:  # not the repository: nothing may depend on the folder
+        return subprocess.run([sys.executable, "-m", "voronav", *args], cwd=elsewhere, env=child_env(),
+                              capture_output=True, text=True, timeout=timeout)
 
 
 def test_run_against_an_existing_router(tmp_path):
@@ -33,9 +35,21 @@ def test_bad_endpoint_is_named():
     assert proc.returncode == 2 and "endpoint 'localhost' is not valid" in proc.stderr
 
 
-def test_unreachable_router_is_an_error_not_a_hang():
-    proc = voronav("agent", "--id", "0", "--run", "x", "--connect", "tcp/127.0.0.1:1", timeout=60)
-    assert proc.returncode == 2 and "cannot reach the Zenoh router" in proc.stderr
+def test_unreachable_router_is_one_line_not_a_hang():
+    from voronav.tools.orchestrator import free_port
+
+    refused = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    for args in (("agent", "--id", "0", "--run", "x"), ("run", str(ROOM), "--quiet")):
+        proc = voronav(*args, "--connect", refused, timeout=60)
+        assert proc.returncode == 3, proc.stderr  # could not be made
+        lines = proc.stderr.strip().splitlines()
+        assert lines[-1].startswith(f"voronav: error: cannot reach the Zenoh router at {refused}: "), lines
+        assert "refused" in lines[-1] and ".rs" not in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_port_out_of_range_is_named():
+    proc = voronav("run", str(ROOM), "--connect", "tcp/127.0.0.1:70000")
+    assert proc.returncode == 2 and "port 70000 is out of range (1-65535)" in proc.stderr
 
 
 def test_agent_of_a_run_nobody_serves_gives_up():

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -28,8 +29,9 @@ METRIC_KEYS = ("agents", "arrived", "collided", "deadlocked", "success_rate", "p
 
 def voronav(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
     """The CLI as a user runs it, in its own process."""
-    return subprocess.run([sys.executable, "-m", "voronav", *args], cwd=REPO, env=child_env(),
-                          capture_output=True, text=True, timeout=timeout)
+    with tempfile.TemporaryDirectory() as elsewhere:  # not the repository: nothing may depend on the folder
+        return subprocess.run([sys.executable, "-m", "voronav", *args], cwd=elsewhere, env=child_env(),
+                              capture_output=True, text=True, timeout=timeout)
 
 
 def last_json(out: str) -> dict:
@@ -78,7 +80,8 @@ def test_recording_reads_back_with_the_mcap_library(env1_runs):
         topics = {ch.topic: ch for ch in summary.channels.values()}
         counts = {topics_id: n for topics_id, n in summary.statistics.channel_message_counts.items()}
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-    for topic in ("/world/state", "/world/events", "/agent/step", "/radio/beacons", "/reservation/requests",
+    for topic in ("/world/state", "/world/events", "/robot/0/step", "/robot/0/state", "/world/log",
+                  "/radio/beacons", "/reservation/requests",
                   "/reservation/replies", "/run/summary", "/scene/robots", "/scene/corridors", "/scene/bvc",
                   "/scene/paths", "/scene/map"):
         assert topic in topics, topic
@@ -196,7 +199,7 @@ def test_reservation_state_readable_with_plain_get_and_dead_agent_released(fleet
 def test_ctrl_c_leaves_no_child_and_a_readable_mcap(tmp_path):
     mcap = tmp_path / "int.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "voronav", "run", "env1", "--agents", "10", "--quiet",
-                             "-o", str(mcap)], cwd=REPO, env=child_env(), stdout=subprocess.PIPE,
+                             "--json", "-o", str(mcap)], cwd=tmp_path, env=child_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.monotonic() + 180
@@ -207,7 +210,7 @@ def test_ctrl_c_leaves_no_child_and_a_readable_mcap(tmp_path):
         kids = child_pids(proc.pid)
         assert len(kids) == 12  # world, reservation, 10 agents
         os.kill(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=90)
+        out, err = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -216,6 +219,11 @@ def test_ctrl_c_leaves_no_child_and_a_readable_mcap(tmp_path):
     assert not [p for p in kids if alive(p)]
     run = load_run(mcap)
     assert run.summary.get("end_reason") == "interrupted" and len(run.times) >= 1
+    # the partial summary says so, with its sim time; the picture is still drawn
+    doc = last_json(out.decode())
+    assert doc["interrupted"] is True and doc["sim_time"] == pytest.approx(float(run.times[-1]))
+    assert "INTERRUPTED at" in out.decode() and "success rate (partial)" in out.decode()
+    assert mcap.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_realtime_mode_run_completes(tmp_path):
@@ -227,3 +235,17 @@ def test_realtime_mode_run_completes(tmp_path):
     assert doc["mode"] == "realtime" and doc["end_reason"] == "all arrived" and doc["collided"] == 0
     # paced by the wall clock: the run took at least its simulated time
     assert doc["wall_time"] >= doc["sim_time"]
+
+
+def test_a_run_that_could_not_be_made_leaves_only_its_logs(tmp_path):
+    from voronav.tools.orchestrator import FleetOptions, run_fleet
+
+    sc = load_scenario(str(REPO / "tests" / "data" / "e2e_room.toml"))
+    mcap = tmp_path / "never.mcap"
+    # the world gives up at once: no agent can be live 10 ms after it starts
+    fr = run_fleet(sc, FleetOptions(mcap=mcap, extra_world_args=["--start-timeout", "0.01"]), log=lambda m: None)
+    assert fr.summary["ok"] is False and "never became live" in fr.summary["error"]
+    assert not mcap.exists() and "mcap" not in fr.summary
+    logs = Path(fr.summary["logs"])
+    assert logs == mcap.with_suffix(".logs").absolute() and (logs / "world.log").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["never.logs"]

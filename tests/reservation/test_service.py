@@ -11,8 +11,20 @@ from voronav.reservation.service import serve
 from voronav.tools.orchestrator import open_router
 from voronav.world.bus import zenoh_config
 from voronav.world.keys import Keys
-from voronav.world.messages import (BACKWARD, BOOK, DENIED, ERROR, FORWARD, GRANTED, ReplyBatch, RequestBatch,
-                            ReservationReply, ReservationRequest, decode, encode)
+from voronav.world.messages import (
+    BACKWARD,
+    BOOK,
+    DENIED,
+    ERROR,
+    FORWARD,
+    GRANTED,
+    ReplyBatch,
+    RequestBatch,
+    ReservationReply,
+    ReservationRequest,
+    decode,
+    encode,
+)
 from voronav.world.scenario import load_scenario, scenario_to_dict
 
 

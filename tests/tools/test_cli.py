@@ -106,3 +106,105 @@ def test_a_closed_stdout_pipe_ends_quietly(monkeypatch, capsys):
     monkeypatch.setattr(sys, "stdout", _ClosedPipe())
     assert main(["scenario", "corridors", "env1"]) == 0
     assert "Traceback" not in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------- a newcomer's edges
+def test_version_and_the_exit_code_table_in_every_help(capsys):
+    from voronav import __version__
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"voronav {__version__}"
+    for argv in (["--help"], ["run", "--help"], ["bench", "runtime", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        out = capsys.readouterr().out
+        assert "exit codes (every command):" in out and "130" in out and "could not be made" in out
+
+
+def test_every_option_has_help_text():
+    import argparse
+
+    from voronav.tools.cli import build_parser
+
+    def walk(parser, where):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, child in action.choices.items():
+                    yield from walk(child, f"{where} {name}")
+            elif action.option_strings and action.dest != "help":
+                yield where, action
+
+    missing = [f"{where} {a.option_strings[-1]}" for where, a in walk(build_parser(), "voronav")
+               if not a.help and a.dest != "version"]
+    assert not missing, missing
+
+
+def test_the_recording_and_the_picture_never_share_a_path(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "env1", "--agents", "2", "--inprocess", "--quiet", "-o", "paths.png"]) == 2
+    err = capsys.readouterr().err
+    assert "-o names the recording (RUN.mcap)" in err and "--png paths.png" in err
+    assert main(["run", "env1", "--agents", "2", "--inprocess", "--quiet", "-o", "a.mcap", "--png", "a.mcap"]) == 2
+    assert "must end in .png" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # bad input leaves nothing behind
+
+
+def test_run_with_a_separate_picture_path(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "env1", "--agents", "2", "--inprocess", "--quiet", "-o", "rec/run.mcap",
+                 "--png", "pics/paths.png", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert doc["mcap"] == "rec/run.mcap" and doc["png"] == "pics/paths.png"
+    assert (tmp_path / "rec" / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
+    assert (tmp_path / "pics" / "paths.png").read_bytes()[:4] == b"\x89PNG"
+    assert not (tmp_path / "rec" / "run.png").exists()
+
+
+def test_orca_without_pyrvo_is_one_line_before_anything_starts(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "pyrvo", None)  # as if the extra were not installed
+    for argv in (["run", "env1", "--agents", "2", "--variant", "orca", "--inprocess", "--quiet"],
+                 ["run", "env1", "--agents", "2", "--variant", "orca", "--quiet"],
+                 ["sweep", "--variants", "full,orca", "--seeds", "0", "--quiet"],
+                 ["table", "--inprocess", "--rows", "env1:4:5", "--variants", "orca", "--quiet"]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "pip install 'pyrvo>=0.4'" in err[0], err
+    assert not list(tmp_path.iterdir())  # no process was started, nothing was written
+
+
+def test_summary_writes_a_file_only_when_asked(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    src = tmp_path / "s.csv"
+    shutil.copy(Path(__file__).resolve().parents[2] / "docs" / "lag-sweep.csv", src)
+    assert main(["summary", str(src)]) == 0
+    assert "270 runs in" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.csv"]
+    assert main(["summary", str(src), "--markdown", "-o", str(tmp_path / "out.csv")]) == 0
+    assert capsys.readouterr().out.startswith("| variant")
+    assert (tmp_path / "out.csv").read_text().splitlines()[0].startswith("env,")
+
+
+def test_an_interrupted_in_process_run_says_so(tmp_path, capsys):
+    from voronav.tools.inprocess import run_recorded
+    from voronav.tools.runfile import load_run
+    from voronav.world.scenario import load_scenario
+
+    sc = load_scenario("env1", agents=4)
+    ticks = iter(range(10**6))
+    mcap = tmp_path / "cut.mcap"
+    _, summary = run_recorded(sc, mcap, should_stop=lambda: next(ticks) >= 150)  # "Ctrl-C" at tick 150
+    assert summary["interrupted"] is True and summary["ok"] is False
+    assert summary["sim_time"] == pytest.approx(15.0) and summary["end_reason"] == "interrupted"
+    assert summary["arrived"] == 0 and summary["deadlocked"] == 4  # still on their way
+    assert main(["report", str(mcap), "--json"]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads(out.strip().splitlines()[-1])
+    assert doc["interrupted"] is True and doc["sim_time"] == pytest.approx(15.0)
+    assert "INTERRUPTED at 15.0 sim s" in out and "success rate (partial)" in out
+    assert len(load_run(mcap).times) == 151

@@ -222,8 +222,8 @@ def test_animation_and_paths_picture(tmp_path, capsys):
     assert main(["animate", str(mcap), "-o", str(tmp_path / "a.avi")]) == 2
 
 
-def test_readme_lag_table_is_the_committed_sweep():
-    """README's lag-study table is `voronav summary docs/lag-sweep.csv --markdown`, cell for cell."""
+def test_the_lag_study_table_is_the_committed_sweep():
+    """docs/lag-study.md's table is `voronav summary docs/lag-sweep.csv --markdown`, cell for cell."""
     from voronav.tools.sweep import markdown_table
 
     repo = Path(__file__).resolve().parents[2]
@@ -231,4 +231,4 @@ def test_readme_lag_table_is_the_committed_sweep():
     assert len(rows) == 270
     table = markdown_table(rows)
     assert table.splitlines()[0] == "| variant | loss | 0 ms | 100 ms | 200 ms | 500 ms | 1000 ms |"
-    assert table in (repo / "README.md").read_text()
+    assert table in (repo / "docs" / "lag-study.md").read_text()

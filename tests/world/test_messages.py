@@ -1,9 +1,28 @@
 import msgpack
 import pytest
 
-from voronav.world.messages import (BOOK, decode_cell_batch_for, DENIED, FORWARD, MESSAGE_TYPES, PROTOCOL_VERSION, Beacon, CellBatch, Command,
-                            MessageError, Progress, ReplyBatch, RequestBatch, ReservationReply,
-                            ReservationRequest, RobotState, StepReply, Tick, decode, encode)
+from voronav.world.messages import (
+    BOOK,
+    DENIED,
+    FORWARD,
+    MESSAGE_TYPES,
+    PROTOCOL_VERSION,
+    Beacon,
+    CellBatch,
+    Command,
+    MessageError,
+    Progress,
+    ReplyBatch,
+    RequestBatch,
+    ReservationReply,
+    ReservationRequest,
+    RobotState,
+    StepReply,
+    Tick,
+    decode,
+    decode_cell_batch_for,
+    encode,
+)
 
 BEACON = Beacon(3, 7, 1.5, 2.0, 3.0, 0.5, 0.8, 0.1, 0.3, 2)
 REQ = ReservationRequest(3, 8, 1.5, "3-8", BOOK, 2, FORWARD, 4.0, 9.0)

@@ -9,7 +9,15 @@ from shapely.geometry import box
 from voronav.world.environments import env1_map, rows_agents
 from voronav.world.geometry import WorldMap
 from voronav.world.scenario import RobotSpec
-from voronav.world.sim import Event, Limits, StallDetector, World, WorldState, swept_pair_min_distance, world_from_scenario
+from voronav.world.sim import (
+    Event,
+    Limits,
+    StallDetector,
+    World,
+    WorldState,
+    swept_pair_min_distance,
+    world_from_scenario,
+)
 
 FAST = Limits(v_max=20.0, omega_max=10.0, a_max=1e6, alpha_max=1e6)  # reaches any command in one step
 ROOM = WorldMap((0.0, 0.0, 20.0, 20.0))
