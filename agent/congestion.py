@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from voronav.agent.neighbours import Neighbours
+
 
 @dataclass(frozen=True)
 class CongestionParams:
@@ -41,22 +43,6 @@ class CongestionParams:
     crowd_factor: float = 5.0
     min_time: float = 0.5
     hysteresis: float = 0.3
-
-
-@dataclass(frozen=True)
-class Neighbours:
-    """What a robot knows of its neighbours: positions, velocities (world frame), radii."""
-
-    p: np.ndarray  # (k, 2)
-    v: np.ndarray  # (k, 2)
-    r: np.ndarray  # (k,)
-
-    @staticmethod
-    def empty() -> Neighbours:
-        return Neighbours(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
-
-    def __len__(self) -> int:
-        return int(self.p.shape[0])
 
 
 def sample_times(params: CongestionParams) -> np.ndarray:

@@ -1,8 +1,8 @@
-"""Path following and a unicycle tracking controller, pure functions (DESIGN "The algorithm" item 4).
+"""The unicycle tracking controller, pure functions (DESIGN "The algorithm" item 4).
 
-``follow_path`` picks the point to drive to: a lookahead point on the chosen path, but never past the first sample
-that leaves the buffered Voronoi cell (the paper's Algorithm 1: advance only while the path stays in the BVC).
-``track`` turns that point into a (v, ω) command and then makes it safe, in this order: the drive's velocity and
+The point to drive to comes from the path tracker (``agent/tracker.py``: a look-ahead point on the chosen path,
+never past the first sample that leaves the Buffered Voronoi Cell, the paper's Algorithm 1). ``track`` turns that
+point into a (v, ω) command and then makes it safe, in this order: the drive's velocity and
 acceleration limits; the BVC (the robot must be able to stop inside its cell); static obstacles (clearance).
 
 Commands are held constant over a tick of length ``dt`` (the world integrates them exactly as an arc), so every
@@ -14,12 +14,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
-from voronav.agent.bvc import HalfPlanes, furthest_inside_along_path, max_step_inside
-from voronav.agent.planner import Path
+from voronav.agent.bvc import HalfPlanes, max_step_inside
 from voronav.world.scenario import RobotSpec
 
 _OMEGA_EPS = 1e-9  # rad/s: below this the arc formulas divide by ~0; use the straight-line limit
@@ -46,22 +44,11 @@ class UnicycleLimits:
 class ControllerParams:
     """Tuning of the path follower and tracking controller."""
 
-    lookahead: float = 0.6  # m along the path from the robot's projection to the target point
     k_omega: float = 2.5  # 1/s: ω = k_omega · heading error
     turn_in_place_threshold: float = 0.8  # rad: a larger heading error stops forward motion and turns in place
     goal_slowdown: float = 0.3  # m: within this distance of the target the speed ramps linearly to zero
     stop_margin: float = 0.02  # m: the robot must be able to stop this far inside its cell
     deadband: float = 0.01  # m: a target this close counts as reached (its bearing is noise)
-    projection_window: float = 1.0  # m of path ahead of the current progress searched for the robot's projection
-    goal_tolerance: float = 0.05  # m: within this of the path's last sample the path is done
-
-
-class FollowState(NamedTuple):
-    """Result of ``follow_path``: progress along the path, the point to drive to, and whether the path is done."""
-
-    progress_index: int
-    target: np.ndarray  # (x, y)
-    done: bool
 
 
 def wrap_angle(a: float) -> float:
@@ -76,41 +63,6 @@ def arc_displacement(theta: float, v: float, omega: float, dt: float) -> np.ndar
     r = v / omega
     th1 = theta + omega * dt
     return np.array([r * (math.sin(th1) - math.sin(theta)), -r * (math.cos(th1) - math.cos(theta))])
-
-
-def unicycle_step(pose: Sequence[float], v: float, omega: float, dt: float) -> np.ndarray:
-    """The exact pose after driving at constant (v, ω) for dt (heading not wrapped)."""
-    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
-    d = arc_displacement(th, v, omega, dt)
-    return np.array([x + d[0], y + d[1], th + omega * dt])
-
-
-# ============================================================================================ following
-def follow_path(path: Path, progress_index: int, pose: Sequence[float], cell: HalfPlanes | None,
-                params: ControllerParams = ControllerParams()) -> FollowState:
-    """The robot's new progress index (nearest sample within the projection window ahead), and the target: the
-    sample ``lookahead`` metres further, clipped to the last sample before the path leaves the cell."""
-    n = path.x.shape[0]
-    if n == 0:
-        raise ValueError("empty path")
-    k0 = int(np.clip(progress_index, 0, n - 1))
-    px, py = float(pose[0]), float(pose[1])
-    # Search forward only: progress never goes back, so a path that passes near itself cannot pull the robot back.
-    k_end = int(np.searchsorted(path.s, path.s[k0] + params.projection_window, side="right"))
-    k_end = max(k_end, k0 + 1)
-    d2 = (path.x[k0:k_end] - px) ** 2 + (path.y[k0:k_end] - py) ** 2
-    k = k0 + int(np.argmin(d2))
-
-    goal_d = math.hypot(path.x[-1] - px, path.y[-1] - py)
-    done = goal_d <= params.goal_tolerance and path.s[-1] - path.s[k] <= params.lookahead + 1e-9
-
-    j = min(int(np.searchsorted(path.s, path.s[k] + params.lookahead, side="left")), n - 1)
-    if cell is not None:
-        if not cell.contains(np.array([path.x[k], path.y[k]])):
-            # Algorithm 1: the next position is not in the BVC, so the robot holds where it is.
-            return FollowState(k, np.array([px, py]), done)
-        j = min(j, furthest_inside_along_path(cell, path.x, path.y, k))
-    return FollowState(k, np.array([path.x[j], path.y[j]]), done)
 
 
 # ============================================================================================ tracking

@@ -19,13 +19,12 @@ import time
 
 import zenoh
 
-from voronav.agent.core import AgentConfig, AgentCore
-from voronav.agent.navigation import scenario_lattice
+from voronav.agent.core import build_agent_core
 from voronav.agent.stepper import AgentStepper
-from voronav.world.bus import BusError, Inbox, get_json, open_session
-from voronav.world.corridors import detect_corridors
+from voronav.world.bus import BusError, Inbox, fetch_run_info, open_session
+from voronav.world.defaults import WORLD_WAIT
 from voronav.world.keys import Keys, cells_in_disk
-from voronav.world.messages import Beacon, MessageError, Tick, decode_cell_batch_for, encode
+from voronav.world.messages import Beacon, MessageError, RunInfo, RunMode, Tick, decode_cell_batch_for, encode
 from voronav.world.scenario import scenario_from_dict
 
 BATCH_WAIT = 10.0  # lockstep: longest wait for a tick's cell batches before answering without them (s)
@@ -42,26 +41,21 @@ def _trim_heap() -> None:
 class AgentShell:
     """The agent's Zenoh side around an AgentStepper (see the module docstring)."""
 
-    def __init__(self, session, keys: Keys, robot: int, info: dict, *, log=print) -> None:
+    def __init__(self, session, keys: Keys, robot: int, info: RunInfo, *, log=print) -> None:
         self.session = session
         self.keys = keys
         self.robot = int(robot)
         self.log = log
-        sc = scenario_from_dict(info["scenario"], source=info["scenario"].get("source", "bus"))
+        sc = scenario_from_dict(info.scenario, source=info.scenario.get("source", "bus"))
         spec = {a.id: a for a in sc.agents}.get(self.robot)
         if spec is None:
             ids = sorted(a.id for a in sc.agents)
             raise BusError(f"robot {robot} is not in the run's scenario (ids {ids[0]}..{ids[-1]})")
-        self.realtime = info.get("mode") == "realtime"
+        self.realtime = info.mode == RunMode.REALTIME
         self.dt = sc.dt
-        self.cell_size = float(info["cell_size"])
-        self.subscribe_radius = float(info["subscribe_radius"])
-        lattice = scenario_lattice(sc)
-        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
-        clearance = sc.world.rasterize(0.05)
-        core = AgentCore(spec, AgentConfig.from_scenario(sc), lattice, corridors, clearance)
-        self.stepper = AgentStepper(core, telemetry=bool(info.get("telemetry", True)),
-                                    bvc_every=int(info.get("bvc_every", 5)))
+        self.cell_size = info.cell_size
+        self.subscribe_radius = info.subscribe_radius
+        self.stepper = AgentStepper(build_agent_core(sc, spec), telemetry=info.telemetry, bvc_every=info.bvc_every)
         _trim_heap()
         self.inbox = Inbox()
         self.ticks: queue.Queue[Tick] = queue.Queue()
@@ -176,22 +170,22 @@ class AgentShell:
         for entity in (self.token, self.tick_sub, self.end_sub, self.world_sub, self.pub, *self.cell_subs.values()):
             try:
                 entity.undeclare()
-            except Exception:  # already gone with the session
+            except zenoh.ZError:  # already gone with the session
                 pass
         if self.inbox.total or self.missed_cells:
             self.log(f"voronav agent {self.robot}: dropped {dict(self.inbox.dropped)}, "
                      f"missed cell batches {self.missed_cells}")
 
 
-def run_agent(robot: int, run: str, connect: str, *, timeout: float = 120.0, stop: threading.Event | None = None,
-              log=print) -> int:
+def run_agent(robot: int, run: str, connect: str, *, timeout: float = WORLD_WAIT,
+              stop: threading.Event | None = None, log=print) -> int:
     """The agent process's main: exit code 0 at the run's end, 2 when it cannot join the run."""
     keys = Keys(run)
     with open_session(connect) as session:
         try:
-            info = get_json(session, keys.scenario, timeout=2.0, retry_until=time.monotonic() + timeout)
+            info = fetch_run_info(session, keys, timeout)
             shell = AgentShell(session, keys, robot, info, log=log)
-        except BusError as exc:
+        except (BusError, MessageError) as exc:
             log(f"voronav agent {robot}: {exc}")
             return 2
         if stop is not None:

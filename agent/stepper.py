@@ -13,7 +13,7 @@ import numpy as np
 
 from voronav.agent.bvc import cell_polygon
 from voronav.agent.core import AgentCore, Observation
-from voronav.world.messages import ARRIVED, DRIVING, WAITING, Beacon, StepReply, Tick
+from voronav.world.messages import Beacon, StepReply, Tick
 
 MAX_PATH_POINTS = 400  # a chosen path is sent decimated to at most this many points
 
@@ -37,14 +37,11 @@ class AgentStepper:
         t0 = time.perf_counter()
         action = core.step(Observation(tick.t, st, tuple(beacons), tuple(tick.replies)))
         tick_ms = (time.perf_counter() - t0) * 1e3
-        if (tick.tick + 1) % self.remaining_every == 0:
-            remaining = core.remaining(st.x, st.y, st.theta)
-        else:
-            remaining = -1.0  # not asked for this tick: the world keeps the last value
-        status = ARRIVED if core.arrived else (WAITING if core.waiting else DRIVING)
+        # None when not measured this tick: the world keeps the last value
+        remaining = core.remaining(st.x, st.y, st.theta) if (tick.tick + 1) % self.remaining_every == 0 else None
         path: list[list[float]] = []
         bvc: list[list[float]] = []
-        costs: list[float] = []
+        costs: list[float | None] = []
         if self.telemetry:
             if core.path is not None and core.path_id != self._sent_path_id:
                 self._sent_path_id = core.path_id
@@ -59,11 +56,12 @@ class AgentStepper:
                     bvc = np.round(np.asarray(poly.exterior.coords)[:-1], 3).tolist()
             if core.last_costs is not None and core.last_costs is not self._sent_costs:  # a new replanning
                 self._sent_costs = core.last_costs
-                total = np.asarray(core.last_costs)[:, 0]
-                costs = np.round(np.where(np.isfinite(total), total, 1e9), 4).tolist()
+                total = np.round(np.asarray(core.last_costs)[:, 0], 4)
+                costs = [float(c) if np.isfinite(c) else None for c in total]  # None: no path that way
         cmd = action.command
         return StepReply(robot=core.id, tick=tick.tick, t=tick.t, v=float(cmd.v), omega=float(cmd.omega),
-                         beacon=action.beacon, requests=list(action.requests), remaining=float(remaining),
-                         tick_ms=float(tick_ms), replans=int(core.replans), status=int(status),
-                         neighbours=int(action.telemetry.get("neighbours", 0)),
+                         beacon=action.beacon, requests=list(action.requests),
+                         remaining=None if remaining is None else float(remaining), tick_ms=float(tick_ms),
+                         replans=int(core.replans), status=int(core.status()),
+                         neighbours=int(action.telemetry.neighbours),
                          path_id=int(core.path_id), path=path, bvc=bvc, costs=costs)

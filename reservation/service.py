@@ -16,14 +16,15 @@ from __future__ import annotations
 
 import json
 import threading
-import time
+from contextlib import ExitStack
 
 import zenoh
 
 from voronav.reservation.batch import handle_batch
 from voronav.reservation.table import ReservationError, ReservationTable
-from voronav.world.bus import BusError, Inbox, get_json, open_session
-from voronav.world.corridors import detect_corridors
+from voronav.world.bus import BusError, Inbox, fetch_run_info, open_session
+from voronav.world.corridors import scenario_corridors
+from voronav.world.defaults import WORLD_WAIT
 from voronav.world.keys import KeyExprError, Keys
 from voronav.world.messages import MessageError, RequestBatch, ReservationRequest, decode, encode
 from voronav.world.scenario import scenario_from_dict
@@ -106,34 +107,33 @@ class ReservationService:
             self.released.append((robot, freed))
 
 
-def serve(run: str, connect: str, *, stop: threading.Event | None = None, timeout: float = 60.0,
+def serve(run: str, connect: str, *, stop: threading.Event | None = None, timeout: float = WORLD_WAIT,
           log=print) -> int:
     """Run the service for run ``run`` until ``stop`` is set or the run's result is published; exit code."""
     keys = Keys(run)
     stop = stop or threading.Event()
     with open_session(connect) as session:
         try:
-            info = get_json(session, keys.scenario, timeout=2.0, retry_until=time.monotonic() + timeout)
-        except BusError as exc:
+            info = fetch_run_info(session, keys, timeout)
+        except (BusError, MessageError) as exc:
             log(f"voronav reservation: {exc}")
             return 2
-        sc = scenario_from_dict(info["scenario"], source=info["scenario"].get("source", "bus"))
-        corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+        sc = scenario_from_dict(info.scenario, source=info.scenario.get("source", "bus"))
+        corridors = scenario_corridors(sc)
         service = ReservationService([c.id for c in corridors], keys)
-        handle = session.declare_queryable(keys.reservation, service.on_query)
-        state = session.declare_queryable(keys.all_corridors, service.on_query)
-        alive = session.liveliness().declare_subscriber(keys.alive_agents, service.on_liveliness)
-        done = session.declare_subscriber(keys.result, lambda _s: stop.set())
-        world = session.liveliness().declare_subscriber(
-            keys.alive_world, lambda s: stop.set() if s.kind == zenoh.SampleKind.DELETE else None)
-        token = session.liveliness().declare_token(keys.alive_service)
-        log(f"voronav reservation: serving {len(corridors)} corridors for run {run}")
-        try:
+        with ExitStack() as entities:  # undeclared in reverse order when the service ends
+            for entity in (
+                    session.declare_queryable(keys.reservation, service.on_query),
+                    session.declare_queryable(keys.all_corridors, service.on_query),
+                    session.liveliness().declare_subscriber(keys.alive_agents, service.on_liveliness),
+                    session.declare_subscriber(keys.result, lambda _s: stop.set()),
+                    session.liveliness().declare_subscriber(
+                        keys.alive_world, lambda s: stop.set() if s.kind == zenoh.SampleKind.DELETE else None),
+                    session.liveliness().declare_token(keys.alive_service)):
+                entities.callback(entity.undeclare)
+            log(f"voronav reservation: serving {len(corridors)} corridors for run {run}")
             while not stop.wait(0.2):
                 pass
-        finally:
-            for entity in (token, world, done, alive, state, handle):
-                entity.undeclare()
         if service.inbox.total:
             log(f"voronav reservation: dropped {dict(service.inbox.dropped)}")
     return 0

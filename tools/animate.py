@@ -46,7 +46,7 @@ def animate_run(mcap: Path | str, out: Path | str, *, every: float = 0.5, fps: i
                 progress=None) -> Path:
     """Write an animation of the run: one frame per ``every`` sim seconds, ``fps`` frames per second."""
     from voronav.tools.runfile import load_run
-    from voronav.world.corridors import detect_corridors
+    from voronav.world.corridors import scenario_corridors
 
     mcap, out = Path(mcap), Path(out)
     suffix = out.suffix.lower()
@@ -56,7 +56,7 @@ def animate_run(mcap: Path | str, out: Path | str, *, every: float = 0.5, fps: i
         raise VoronavError("writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
     run = load_run(mcap)
     sc = run.scenario
-    corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    corridors = scenario_corridors(sc)
     step = max(1, int(round(every / sc.dt)))
     rows = list(range(0, len(run.times), step))
     if rows[-1] != len(run.times) - 1:

@@ -10,7 +10,9 @@ import threading
 import time
 from pathlib import Path
 
+from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT, WORLD_WAIT
 from voronav.world.errors import RunNotMadeError, VoronavError
+from voronav.world.messages import EndReason, RunMode, Variant
 
 EXIT_MADE, EXIT_BAD_INPUT, EXIT_NOT_MADE, EXIT_INTERRUPTED = 0, 2, 3, 130
 EXIT_CODES = f"""exit codes (every command):
@@ -19,7 +21,8 @@ EXIT_CODES = f"""exit codes (every command):
   {EXIT_NOT_MADE:<4} could not be made: a router unreachable, a process that never came up; the message names the logs
   {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C or SIGTERM); a run's partial summary and recording are kept"""
 
-VARIANT_CHOICES = ("independent", "bvc", "bvc-lag", "congestion", "full", "orca")  # world.scenario.VARIANTS
+VARIANT_CHOICES = tuple(Variant)
+MODE_CHOICES = tuple(RunMode)
 
 
 def _int_at_least(minimum: int):
@@ -62,11 +65,11 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_scenario_show(args: argparse.Namespace) -> int:
     from voronav.tools.plots import scenario_figure
-    from voronav.world.corridors import detect_corridors
+    from voronav.world.corridors import scenario_corridors
     from voronav.world.scenario import load_scenario
 
     sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
-    corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    corridors = scenario_corridors(sc)
     title = f"{sc.name}: {len(sc.agents)} agents, {len(corridors)} corridors"
     out = scenario_figure(sc.world, corridors, [a.start for a in sc.agents], [a.goal for a in sc.agents],
                           sc.robot.radius, title, Path(args.output))
@@ -75,11 +78,11 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario_corridors(args: argparse.Namespace) -> int:
-    from voronav.world.corridors import detect_corridors
+    from voronav.world.corridors import scenario_corridors
     from voronav.world.scenario import load_scenario
 
     sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
-    corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    corridors = scenario_corridors(sc)
     if args.json:
         print(json.dumps({"scenario": sc.name, "corridors": [c.to_dict() for c in corridors]}))
     else:
@@ -297,13 +300,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         try:
             with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
                 bar.starting("building the lattice and checking every goal is reachable")
-                _, m = run_recorded(sc, mcap, progress=bar.update, should_stop=stop)
+                _, summary = run_recorded(sc, mcap, progress=bar.update, should_stop=stop)
         finally:
             import signal
 
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-        return _finish_run(sc, m, mcap, png, args, "in-process")
+        return _finish_run(sc, summary.to_dict(), mcap, png, args, "in-process")
 
     from voronav.tools.orchestrator import FleetOptions, run_fleet
 
@@ -314,7 +317,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         bar.starting("checking the scenario and warming the lattice cache")
         fr = run_fleet(sc, opts, on_progress=lambda p: bar.update(p.t, p.arrived, p.collided),
                        on_live=lambda live, n: bar.starting(f"{live}/{n} agents live"))
-    m = dict(fr.summary)
+    m = fr.summary.to_dict()
     m["agents_live_after"] = fr.live_after
     if not m.get("ok") and not m.get("interrupted"):
         raise RunNotMadeError(f"the run could not be made: {m.get('error', m.get('end_reason'))}")
@@ -344,8 +347,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     opts = WorldOptions(mode=args.mode, mcap=Path(args.mcap) if args.mcap else None,
                         start_timeout=args.start_timeout, agent_timeout=args.agent_timeout)
     summary = run_world(sc, args.run, args.connect, opts, stop=stop, log=lambda m: print(m, flush=True))
-    print(json.dumps(summary), flush=True)
-    return 0 if summary.get("ok") else 3
+    print(json.dumps(summary.to_dict()), flush=True)
+    return EXIT_MADE if summary.ok else EXIT_INTERRUPTED if summary.interrupted else EXIT_NOT_MADE
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -497,7 +500,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     m["variant"] = run.config.get("variant")
     m["mcap"] = str(args.mcap)
     m["end_reason"] = run.summary.get("end_reason")
-    m["interrupted"] = run.summary.get("end_reason") == "interrupted" or bool(run.summary.get("interrupted"))
+    m["interrupted"] = run.summary.get("end_reason") == EndReason.INTERRUPTED or bool(run.summary.get("interrupted"))
     sc = run.scenario
     _print_metrics(m, f"{args.mcap}: {sc.name}, {len(sc.agents)} agents, variant {m['variant']} "
                       f"(recomputed from the recording)")
@@ -548,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", choices=VARIANT_CHOICES,
                    help="method, ablation or baseline (default: the scenario's, normally full)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+    p.add_argument("--mode", choices=MODE_CHOICES, default=RunMode.LOCKSTEP,
                    help="lockstep (default, deterministic) or paced by the wall clock")
     p.add_argument("--inprocess", action="store_true", help="step every core in this process instead")
     p.add_argument("--connect", metavar="ENDPOINT", help="use this Zenoh router (tcp/HOST:PORT) instead of an "
@@ -571,25 +574,28 @@ def build_parser() -> argparse.ArgumentParser:
                    "scenario's)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--resolved", metavar="FILE", help="a resolved scenario as JSON (what voronav run writes)")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+    p.add_argument("--mode", choices=MODE_CHOICES, default=RunMode.LOCKSTEP,
                    help="lockstep (default, deterministic) or paced by the wall clock")
     p.add_argument("--mcap", help="record the run to this MCAP file")
-    p.add_argument("--start-timeout", type=_positive_float, default=180.0,
-                   help="s to wait for every agent and the reservation service (default 180)")
-    p.add_argument("--agent-timeout", type=_positive_float, default=30.0,
-                   help="lockstep: s to wait for a robot's answer before it counts as dead (default 30)")
+    p.add_argument("--start-timeout", type=_positive_float, default=START_TIMEOUT,
+                   help=f"s to wait for every agent and the reservation service (default {START_TIMEOUT:g})")
+    p.add_argument("--agent-timeout", type=_positive_float, default=AGENT_TIMEOUT,
+                   help=f"lockstep: s to wait for a robot's answer before it counts as dead "
+                        f"(default {AGENT_TIMEOUT:g})")
     _bus_args(p)
     _channel_args(p)
     p.set_defaults(func=cmd_world)
 
     p = sub.add_parser("agent", help="one robot's process")
     p.add_argument("--id", type=_nonneg_int, required=True, help="the robot's id in the scenario")
-    p.add_argument("--timeout", type=_positive_float, default=120.0, help="s to wait for the world (default 120)")
+    p.add_argument("--timeout", type=_positive_float, default=WORLD_WAIT,
+                   help=f"s to wait for the world (default {WORLD_WAIT:g})")
     _bus_args(p)
     p.set_defaults(func=cmd_agent)
 
     p = sub.add_parser("reservation", help="the corridor reservation service of one run")
-    p.add_argument("--timeout", type=_positive_float, default=120.0, help="s to wait for the world (default 120)")
+    p.add_argument("--timeout", type=_positive_float, default=WORLD_WAIT,
+                   help=f"s to wait for the world (default {WORLD_WAIT:g})")
     _bus_args(p)
     p.set_defaults(func=cmd_reservation)
 
@@ -680,7 +686,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", type=_agent_counts, default=[10, 30, 60, 200], metavar="N,N,...",
                    help="agent counts, comma-separated (default 10,30,60,200; up to 60 on env1, more on the "
                         "warehouse; rows 2 m apart)")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="default lockstep")
+    p.add_argument("--mode", choices=MODE_CHOICES, default=RunMode.LOCKSTEP, help="default lockstep")
     p.add_argument("--time-limit", type=_positive_float, metavar="S", help="sim s per run (default: the "
                    "scenario's)")
     p.add_argument("--keep", metavar="DIR", help="write the recordings and logs here and keep them "

@@ -17,18 +17,20 @@ from pathlib import Path
 
 import numpy as np
 
-from voronav.agent.core import AgentConfig, AgentCore
+from voronav.agent.core import CLEARANCE_RESOLUTION, AgentConfig, build_agent_core
 from voronav.agent.navigation import check_reachable, scenario_lattice
 from voronav.agent.stepper import AgentStepper
 from voronav.reservation.batch import handle_batch
 from voronav.reservation.table import ReservationTable
-from voronav.world.corridors import detect_corridors
-from voronav.world.fleet import INTERRUPTED, FleetSim, Sink
-from voronav.world.messages import RequestBatch, StepReply
+from voronav.world.corridors import scenario_corridors
+from voronav.world.fleet import STALL_WINDOW, FleetSim, Sink
+from voronav.world.messages import EndReason, RequestBatch, RunMode, RunSummary, StepReply
 from voronav.world.metrics import RunMetrics
 from voronav.world.recording import scene_every
 from voronav.world.scenario import Scenario
 from voronav.world.sim import Event
+
+RUNNER = "inprocess"  # the summary's runner: every core stepped in one process
 
 
 @dataclass
@@ -45,11 +47,11 @@ class RunResult:
     final_collided: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     events: list[Event] = field(default_factory=list)
     replans: dict[int, int] = field(default_factory=dict)
-    end_reason: str = ""
+    end_reason: EndReason | None = None
 
 
 def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=None, stop_when_stalled: bool = True,
-                  stall_window: float = 30.0, config: AgentConfig | None = None,
+                  stall_window: float = STALL_WINDOW, config: AgentConfig | None = None,
                   sink: Sink | None = None, should_stop: Callable[[], bool] | None = None) -> RunResult:
     """Run a scenario with every core in this process; ``progress(t, arrived, collided)`` is called once per
     simulated second when given; ``sink`` records the run (e.g. an MCAP recorder). When ``should_stop()``
@@ -59,18 +61,19 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     cfg = config or AgentConfig.from_scenario(scenario, variant)
     lattice = scenario_lattice(scenario)
     check_reachable(scenario, lattice)
-    corridors = detect_corridors(scenario.world, scenario.robot.radius, margin=scenario.planner.margin)
-    clearance = scenario.world.rasterize(0.05)
+    corridors = scenario_corridors(scenario)
+    clearance = scenario.world.rasterize(CLEARANCE_RESOLUTION)  # one raster for every robot of this process
     fleet = FleetSim(scenario, stall_window=stall_window, stop_when_stalled=stop_when_stalled, sink=sink)
     every = scene_every(scenario.dt)
-    steppers = {int(a.id): AgentStepper(AgentCore(a, cfg, lattice, corridors, clearance),
+    steppers = {int(a.id): AgentStepper(build_agent_core(scenario, a, lattice=lattice, corridors=corridors,
+                                                         clearance=clearance, config=cfg),
                                         telemetry=sink is not None, bvc_every=every) for a in scenario.agents}
     table = ReservationTable([c.id for c in corridors])
     times = [0.0]
     poses = [fleet.state.poses]
     while not fleet.done:
         if should_stop is not None and should_stop():
-            fleet.end_reason = INTERRUPTED
+            fleet.end_reason = EndReason.INTERRUPTED
             break
         d = fleet.begin_tick()
         if d.requests:
@@ -91,23 +94,22 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
 
 
 def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None, progress=None,
-                 should_stop: Callable[[], bool] | None = None) -> tuple[RunResult | None, dict]:
+                 should_stop: Callable[[], bool] | None = None) -> tuple[RunResult | None, RunSummary]:
     """``run_inprocess`` recorded to ``mcap``; (the result, the summary written to the file). The file is
     finished even when the run raises (the result is then None and the exception propagates)."""
     from voronav.world.recording import RunRecorder
 
-    corridors = detect_corridors(scenario.world, scenario.robot.radius, margin=scenario.planner.margin)
-    recorder = RunRecorder(mcap, scenario, corridors, meta={"variant": scenario.planner.variant,
-                                                            "runner": "inprocess", "mode": "lockstep",
-                                                            "stall_window": 30.0, **(meta or {})})
+    variant = scenario.planner.variant
+    recorder = RunRecorder(mcap, scenario, scenario_corridors(scenario),
+                           meta={"variant": variant, "runner": RUNNER, "mode": RunMode.LOCKSTEP,
+                                 "stall_window": STALL_WINDOW, **(meta or {})})
     result = None
-    summary: dict = {}
+    summary = RunSummary.not_made("the in-process run raised", variant=variant, runner=RUNNER)
     try:
         result = run_inprocess(scenario, progress=progress, sink=recorder, should_stop=should_stop)
+        summary = RunSummary.of_run(result.metrics.to_dict(), result.end_reason, variant=variant,
+                                    mode=RunMode.LOCKSTEP, runner=RUNNER, run=(meta or {}).get("run"),
+                                    mcap=str(mcap))
     finally:
-        summary = {} if result is None else {**result.metrics.to_dict(), "end_reason": result.end_reason}
-        interrupted = result is not None and result.end_reason == INTERRUPTED
-        summary.update({"ok": result is not None and not interrupted, "interrupted": interrupted,
-                        "variant": scenario.planner.variant, "mcap": str(mcap)})
-        recorder.finish(summary)
+        recorder.finish(summary.to_dict())
     return result, summary

@@ -25,8 +25,9 @@ from pathlib import Path
 import zenoh
 
 from voronav.world.bus import BusError, open_session, zenoh_config, zenoh_reason
+from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
 from voronav.world.keys import KeyExprError, Keys, check_run_id
-from voronav.world.messages import MessageError, Progress, decode
+from voronav.world.messages import MessageError, Progress, RunMode, RunSummary, decode
 from voronav.world.scenario import Scenario, scenario_to_dict
 
 GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
@@ -88,12 +89,12 @@ def child_env() -> dict[str, str]:
 
 @dataclass
 class FleetOptions:
-    mode: str = "lockstep"
+    mode: RunMode = RunMode.LOCKSTEP
     mcap: Path | None = None
     connect: str | None = None
     run: str | None = None
-    start_timeout: float = 300.0
-    agent_timeout: float = 30.0
+    start_timeout: float = START_TIMEOUT
+    agent_timeout: float = AGENT_TIMEOUT
     logs: Path | None = None  # folder for the children's output (default: next to the MCAP)
     extra_world_args: list[str] = field(default_factory=list)
 
@@ -102,7 +103,7 @@ class FleetOptions:
 class FleetRun:
     """The outcome of :func:`run_fleet`."""
 
-    summary: dict
+    summary: RunSummary
     run: str
     endpoint: str
     exit_codes: dict[str, int | None]
@@ -186,7 +187,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     else:
         router, endpoint = open_router()
         session = router
-    result: dict = {}
+    result: list[RunSummary] = []
     done = threading.Event()
     live: set[int] = set()
     live_at: list[float] = []
@@ -194,9 +195,10 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
 
     def on_result(sample) -> None:
         try:
-            result.update(json.loads(bytes(sample.payload)))
-        except ValueError:
+            summary = RunSummary.from_dict(json.loads(bytes(sample.payload)))
+        except (ValueError, MessageError):  # not the world's summary: ignored
             return
+        result.append(summary)
         done.set()
 
     def on_prog(sample) -> None:
@@ -284,17 +286,15 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
                 signal.signal(sig, handler)
     codes = {name: p.returncode for name, p in children.procs.items()}
     pids = {name: p.pid for name, p in children.procs.items()}
-    if not result:
-        result = {"ok": False, "error": f"the world ended without a result (exit code {codes.get('world')}); "
-                                        f"see {logs / 'world.log'}"}
+    summary = result[0] if result else RunSummary.not_made(
+        f"the world ended without a result (exit code {codes.get('world')}); see {logs / 'world.log'}", run=run,
+        variant=sc.planner.variant, mode=opts.mode, runner="processes")
     if interrupted.is_set():
-        result["interrupted"] = True
-    made = bool(result.get("ok")) or (bool(result.get("interrupted")) and mcap.exists())
-    if made:
-        result["mcap"] = str(shown)
+        summary = summary.replace(interrupted=True)
+    if summary.ok or (summary.interrupted and mcap.exists()):
+        summary = summary.replace(mcap=str(shown))
     else:
         mcap.unlink(missing_ok=True)  # a run that was not made leaves only its logs behind
-        result.pop("mcap", None)
-        result["logs"] = str(logs)
-    return FleetRun(result, run, endpoint, codes, pids, (live_at[0] - t_spawn) if live_at else None,
+        summary = summary.replace(mcap=None, logs=str(logs))
+    return FleetRun(summary, run, endpoint, codes, pids, (live_at[0] - t_spawn) if live_at else None,
                     interrupted.is_set(), rss, pss)

@@ -100,11 +100,11 @@ def trajectory_figure(world: WorldMap, corridors: tuple[Corridor, ...], poses, r
 def run_figure(mcap: Path | str, out: Path | str) -> Path:
     """The trajectories PNG of a recorded run (its MCAP file alone)."""
     from voronav.tools.runfile import load_run
-    from voronav.world.corridors import detect_corridors
+    from voronav.world.corridors import scenario_corridors
 
     run = load_run(mcap)
     sc = run.scenario
-    corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    corridors = scenario_corridors(sc)
     arrived, collided = run.states["arrived"][-1], run.states["collided"][-1]
     n = len(run.ids)
     title = (f"{sc.name} · {run.config.get('variant', '?')} · {n} agents · arrived {int(arrived.sum())}/{n}, "

@@ -151,23 +151,31 @@ def _decoder(encoding: str):
     return None
 
 
-def _hold_cost_to_go(steps: list[dict]) -> list[dict]:
-    """Recordings before ``cost_to_go``: the steps with it filled in as the recorder does (the robot's last
-    measured ``remaining``, -1 before its first) and where the recorder puts it, so that old and new runs give
-    the same step rows."""
+STEP_KEYS = ("robot", "tick", "t", "v", "omega", "remaining", "cost_to_go", "tick_ms", "replans", "status",
+             "neighbours", "path_id", "requests", "costs")
+_OLD_UNREACHABLE = 1e9  # what recordings before None-for-none wrote for a candidate with no path
+
+
+def _canonical_steps(steps: list[dict]) -> list[dict]:
+    """Every step record in one shape, whichever recording it came from: ``remaining`` None when not measured
+    that tick, ``cost_to_go`` the last measurement (None before the first), ``costs`` the candidates with a path
+    as {"candidate", "cost"}. Older recordings wrote -1 for "not measured" and 1e9 for "no path", and had no
+    ``cost_to_go``."""
     last: dict[int, float] = {}
     out = []
     for s in steps:
-        if s["remaining"] >= 0:
-            last[s["robot"]] = s["remaining"]
-        row = {}
-        for k, v in s.items():
-            row[k] = v
-            if k == "remaining":
-                row["cost_to_go"] = last.get(s["robot"], -1.0)
+        remaining = s.get("remaining")
+        if remaining is not None and remaining < 0:  # an older recording's "not measured"
+            remaining = None
+        if remaining is not None:
+            last[s["robot"]] = remaining
+        costs = s.get("costs") or []
+        if costs and not isinstance(costs[0], dict):  # an older recording's plain list
+            costs = [{"candidate": k, "cost": c} for k, c in enumerate(costs) if c is not None and c < _OLD_UNREACHABLE]
+        row = {k: s.get(k) for k in STEP_KEYS}
+        row.update(remaining=remaining, cost_to_go=last.get(s["robot"]), costs=costs)
         out.append(row)
     return out
-
 
 def load_run(path: str | Path) -> RunData:
     """A run's MCAP file as :class:`RunData`; RunFileError when it is not a voronav recording.
@@ -219,8 +227,7 @@ def load_run(path: str | Path) -> RunData:
         raise RunFileError(f"{path}: no voronav config metadata (is this a voronav run?)")
     if not rows:
         raise RunFileError(f"{path}: no {STATE} messages")
-    if lists[STEP] and "cost_to_go" not in lists[STEP][0]:
-        lists[STEP] = _hold_cost_to_go(lists[STEP])
+    lists[STEP] = _canonical_steps(lists[STEP])
     rows.sort(key=lambda r: r["tick"])
     ids = np.asarray(rows[0]["ids"], dtype=np.int64)
     states = {k: np.asarray([r[k] for r in rows]) for k in _STATE_ARRAYS}
@@ -263,7 +270,7 @@ def recompute_metrics(run: RunData, *, stall_window: float | None = None) -> Run
             continue
         for s in steps_by_tick.get(tick, ()):
             i = row_of[int(s["robot"])]
-            if s["remaining"] >= 0:
+            if s["remaining"] is not None:
                 remaining[i] = s["remaining"]
             replans[int(s["robot"])] = int(s["replans"])
             tick_ms.append(float(s["tick_ms"]))

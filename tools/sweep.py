@@ -136,7 +136,7 @@ def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> 
             raise RunNotMadeError(f"{point.run_id}: the run could not be made: {fr.summary.get('error')}")
         metrics = {k: fr.summary.get(k) for k in METRICS}
         end, runner = fr.summary.get("end_reason", ""), "processes"
-        mcap = Path(fr.summary["mcap"])
+        mcap = Path(fr.summary.mcap)
     else:
         from voronav.tools.inprocess import run_inprocess, run_recorded
 

@@ -129,7 +129,7 @@ def _one_fleet(env: str, spacing: float, agents: int, variant: str, folder: Path
     if not fr.summary.get("ok"):
         raise RunNotMadeError(f"{env} {spacing:g} m {agents} agents {variant}: the run could not be made: "
                            f"{fr.summary.get('error', fr.summary.get('end_reason'))}")
-    return {k: v for k, v in fr.summary.items()}
+    return fr.summary.to_dict()
 
 
 def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "independent,full",

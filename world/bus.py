@@ -17,7 +17,7 @@ from typing import Any
 import zenoh
 
 from voronav.world.errors import RunNotMadeError, VoronavError
-from voronav.world.messages import MessageError, decode
+from voronav.world.messages import MessageError, RunInfo, decode
 
 _ENDPOINT = re.compile(r"^(tcp|udp|quic|tls)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):(\d+)$")
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")  # zenoh's errors end with the Rust source line
@@ -125,6 +125,12 @@ class Inbox:
     @property
     def total(self) -> int:
         return sum(self.dropped.values())
+
+
+def fetch_run_info(session: zenoh.Session, keys, timeout: float) -> RunInfo:
+    """The run info the world serves (retried until ``timeout`` s pass while the world is still starting);
+    BusError when nobody serves it, MessageError when what is served is not a run info."""
+    return RunInfo.from_dict(get_json(session, keys.scenario, timeout=2.0, retry_until=time.monotonic() + timeout))
 
 
 def get_json(session: zenoh.Session, key: str, *, timeout: float, retry_until: float | None = None) -> Any:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
@@ -24,6 +25,9 @@ from scipy import ndimage
 from shapely.geometry import LineString, Point, Polygon
 
 from voronav.world.geometry import WorldMap
+
+if TYPE_CHECKING:
+    from voronav.world.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,12 @@ class Corridor:
             "centreline": [[round(x, 3), round(y, 3)] for x, y in self.centreline],
             "polygon": [[round(x, 3), round(y, 3)] for x, y in poly.exterior.coords],
         }
+
+
+def scenario_corridors(sc: Scenario) -> tuple[Corridor, ...]:
+    """The corridors of a scenario: what every process of a run derives (the world, the service, each robot),
+    so they must come from this one definition to agree on every corridor's id."""
+    return detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
 
 
 def detect_corridors(world: WorldMap, robot_radius: float, *, margin: float = 0.05, min_length: float = 1.0,

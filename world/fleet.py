@@ -34,6 +34,7 @@ from voronav.world.messages import (
     STOPPED,
     Beacon,
     CellBatch,
+    EndReason,
     ReplyBatch,
     ReservationReply,
     ReservationRequest,
@@ -46,7 +47,7 @@ from voronav.world.scenario import Scenario
 from voronav.world.sim import Event, StallDetector, WorldState, world_from_scenario
 
 SERVICE = -1  # the reservation service's address on the reservation channel
-INTERRUPTED = "interrupted"  # the end reason of a run stopped from outside (Ctrl-C, SIGTERM)
+STALL_WINDOW = 30.0  # s: a robot whose cost-to-go has not dropped for this long is stalled (see StallDetector)
 
 
 @dataclass
@@ -83,7 +84,7 @@ class FleetCounters:
 class FleetSim:
     """The world core of a run (see the module docstring)."""
 
-    def __init__(self, scenario: Scenario, *, cell_size: float | None = None, stall_window: float = 30.0,
+    def __init__(self, scenario: Scenario, *, cell_size: float | None = None, stall_window: float = STALL_WINDOW,
                  stop_when_stalled: bool = True, sink: Sink | None = None) -> None:
         self.scenario = scenario
         self.world, self.state = world_from_scenario(scenario)
@@ -109,7 +110,7 @@ class FleetSim:
         self.k = 0
         self.n_ticks = int(round(scenario.time_limit / scenario.dt))
         self.per_second = max(1, int(round(1.0 / scenario.dt)))
-        self.end_reason = ""
+        self.end_reason: EndReason | None = None
         self._deliveries: Deliveries | None = None
 
     # ------------------------------------------------------------------ the tick
@@ -119,7 +120,7 @@ class FleetSim:
 
     @property
     def done(self) -> bool:
-        return bool(self.end_reason)
+        return self.end_reason is not None
 
     def robot_state(self, robot: int) -> RobotState:
         """Ground truth of one robot now (what its odometry tells it)."""
@@ -214,7 +215,7 @@ class FleetSim:
                     self.beacon_channel.send(k, int(self.ids[other]), step.beacon)
             for req in step.requests:
                 self.resv_channel.send(k, SERVICE, req)
-            if step.remaining >= 0:  # robots report it once per simulated second (-1: not this tick)
+            if step.remaining is not None:  # robots report it once per simulated second
                 self.remaining[row] = step.remaining
             self.counters.replans[rid] = step.replans
             self.counters.tick_ms.append(step.tick_ms)
@@ -259,13 +260,13 @@ class FleetSim:
         s = self.state
         finished = s.arrived | ~s.alive
         if s.arrived.all():
-            self.end_reason = "all arrived"
+            self.end_reason = EndReason.ALL_ARRIVED
         elif finished.all():
-            self.end_reason = "every robot arrived or died"
+            self.end_reason = EndReason.ARRIVED_OR_DIED
         elif self.stop_when_stalled and np.all(finished | self.stalled):
-            self.end_reason = "every robot still on its way is stalled"
+            self.end_reason = EndReason.ALL_STALLED
         elif self.k >= self.n_ticks:
-            self.end_reason = "time limit"
+            self.end_reason = EndReason.TIME_LIMIT
 
     # ------------------------------------------------------------------ the end
     def counter_dict(self) -> dict[str, int]:

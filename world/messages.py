@@ -8,8 +8,11 @@ and drop malformed input instead of crashing.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
-from typing import ClassVar
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+from enum import IntEnum, StrEnum
+from typing import Any, ClassVar
 
 import msgpack
 
@@ -17,15 +20,60 @@ from voronav.world.errors import VoronavError
 
 PROTOCOL_VERSION = 1
 
+
+# ------------------------------------------------------------------------------------------- vocabularies
+class Variant(StrEnum):
+    """The method and its ablations and baselines, in the ablation order (each adds one layer to the last).
+
+    ``independent``: each robot follows its own lattice path, no avoidance (the paper's "AD* Planner" column);
+    ``bvc``: + Buffered Voronoi Cell following with a one-tick buffer (the plain method); ``bvc-lag``: + the
+    lag-aware buffer; ``congestion``: + congestion replanning; ``full``: + corridor reservation (the paper's
+    method); ``orca``: the lattice path followed with ORCA instead of BVC (a baseline).
+    """
+
+    INDEPENDENT = "independent"
+    BVC = "bvc"
+    BVC_LAG = "bvc-lag"
+    CONGESTION = "congestion"
+    FULL = "full"
+    ORCA = "orca"
+
+
+class RunMode(StrEnum):
+    """How the world paces a run: ``lockstep`` waits for every robot's answer (deterministic), ``realtime``
+    ticks by the wall clock (a late robot's last command stands)."""
+
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
+class EndReason(StrEnum):
+    """Why a run ended (the summary's ``end_reason``)."""
+
+    ALL_ARRIVED = "all arrived"
+    ARRIVED_OR_DIED = "every robot arrived or died"
+    ALL_STALLED = "every robot still on its way is stalled"
+    TIME_LIMIT = "time limit"
+    INTERRUPTED = "interrupted"  # stopped from outside (Ctrl-C, SIGTERM)
+
+
+class RobotStatus(IntEnum):
+    """A beacon's status: on its way, at its goal, holding for a corridor, stopped for good (its process died:
+    the world broadcasts it on its behalf, as a robot's sensors would see it)."""
+
+    DRIVING = 0
+    ARRIVED = 1
+    WAITING = 2
+    STOPPED = 3
+
+
 # reservation operations and reply statuses
 BOOK, EXTEND, RELEASE = "book", "extend", "release"
 OPS = (BOOK, EXTEND, RELEASE)
 GRANTED, DENIED, RELEASED, ERROR = "granted", "denied", "released", "error"
 STATUSES = (GRANTED, DENIED, RELEASED, ERROR)
 FORWARD, BACKWARD = 1, -1  # along a corridor's centreline from ends[0] to ends[1], or the other way
-# a beacon's status: on its way, at its goal, holding for a corridor, stopped for good (its process died: the
-# world broadcasts it on its behalf, as a robot's sensors would see it)
-DRIVING, ARRIVED, WAITING, STOPPED = 0, 1, 2, 3
+DRIVING, ARRIVED, WAITING, STOPPED = RobotStatus  # the beacon statuses as plain names
 
 
 class MessageError(VoronavError):
@@ -137,11 +185,12 @@ class StepReply:
     """One robot's answer to a tick: its command, its beacon and reservation requests (which the world sends
     through the channel model), and telemetry for the recording.
 
-    ``remaining`` is its cost-to-go (s) on its unblocked goal field (-1 when unknown), which the world's stall
-    detector watches; ``neighbours`` how many robots it currently knows of (heard recently, within its sensing
-    radius); ``path`` is its chosen path as [x, y] points, sent only when ``path_id`` changed;
+    ``remaining`` is its cost-to-go (s) on its unblocked goal field, which the world's stall detector watches,
+    or None when it has none to report (not measured this tick, off the lattice, goal unreachable from here);
+    ``neighbours`` how many robots it currently knows of (heard recently, within its sensing radius); ``path``
+    is its chosen path as [x, y] points, sent only when ``path_id`` changed;
     ``bvc`` its Buffered Voronoi Cell polygon ([] when it has none); ``costs`` the congestion costs of its last
-    replanning; ``tick_ms`` its compute time for this tick.
+    replanning (None for a candidate with no path); ``tick_ms`` its compute time for this tick.
     """
 
     TAG: ClassVar[str] = "step"
@@ -152,7 +201,7 @@ class StepReply:
     omega: float
     beacon: Beacon
     requests: list[ReservationRequest]
-    remaining: float
+    remaining: float | None
     tick_ms: float
     replans: int
     status: int
@@ -160,7 +209,7 @@ class StepReply:
     path_id: int
     path: list[list[float]]
     bvc: list[list[float]]
-    costs: list[float]
+    costs: list[float | None]
 
 
 @dataclass(frozen=True)
@@ -188,9 +237,48 @@ class RequestBatch:
 
 
 @dataclass(frozen=True)
+class CorridorHolder:
+    """One robot's lease in a corridor's state: its direction and [start, end]."""
+
+    TAG: ClassVar[str] = "holder"
+    robot: int
+    direction: int
+    start: float
+    end: float
+
+
+@dataclass(frozen=True)
+class CorridorState:
+    """A corridor's record after a batch: the paper's (status, direction, start, end), with its holders.
+    ``status`` is "free" (direction 0, no start or end) or "reserved"."""
+
+    TAG: ClassVar[str] = "corridor_state"
+    corridor: int
+    status: str
+    direction: int
+    start: float | None
+    end: float | None
+    holders: list[CorridorHolder]
+
+    @staticmethod
+    def from_status(d: dict) -> CorridorState:
+        """From the reservation table's JSON-ready status of a corridor."""
+        return CorridorState(d["corridor"], d["status"], d["direction"], d["start"], d["end"],
+                             [CorridorHolder(h["robot"], h["direction"], h["start"], h["end"])
+                              for h in d["holders"]])
+
+    def to_dict(self) -> dict:
+        """The same JSON-ready dict the table's status gives (what recordings store)."""
+        return {"corridor": self.corridor, "status": self.status, "direction": self.direction,
+                "start": self.start, "end": self.end,
+                "holders": [{"robot": h.robot, "direction": h.direction, "start": h.start, "end": h.end}
+                            for h in self.holders]}
+
+
+@dataclass(frozen=True)
 class ReplyBatch:
     """The service's replies to a RequestBatch, in the same order; its running totals of bookings granted,
-    denied and expired; and every corridor's state after the batch as JSON (for the recording)."""
+    denied and expired; and every corridor's state after the batch (for the recording)."""
 
     TAG: ClassVar[str] = "resv_replies"
     t: float
@@ -198,7 +286,7 @@ class ReplyBatch:
     granted: int
     denied: int
     expired: int
-    corridors: str
+    corridors: list[CorridorState]
 
 
 @dataclass(frozen=True)
@@ -215,8 +303,124 @@ class Progress:
     done: int
 
 
+# ------------------------------------------------------------------------------------------- JSON contracts
+# The run info and the result travel as JSON, so that any Zenoh client can read them; these dataclasses are
+# their one definition, with the checks a process applies before it acts on what it received.
+def _require(d: Any, key: str, kinds: tuple[type, ...], what: str):
+    if not isinstance(d, dict):
+        raise MessageError(f"{what}: expected a JSON object, got {type(d).__name__}")
+    if key not in d:
+        raise MessageError(f"{what}: missing {key!r}")
+    val = d[key]
+    if isinstance(val, bool) and bool not in kinds or not isinstance(val, kinds):
+        raise MessageError(f"{what}.{key}: expected {' or '.join(k.__name__ for k in kinds)}, "
+                           f"got {type(val).__name__}")
+    return val
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What the world serves on ``<root>/world/scenario`` for every other process of the run: the resolved
+    scenario, how it is run, and the spatial cells' size and the radius a robot subscribes to."""
+
+    run: str
+    scenario: dict
+    mode: RunMode
+    cell_size: float
+    subscribe_radius: float
+    telemetry: bool = True  # robots send their path, cell and congestion costs for the recording
+    bvc_every: int = 5  # ticks between the cell polygons robots send (for drawing)
+
+    def to_json(self) -> str:
+        return json.dumps({"run": self.run, "scenario": self.scenario, "mode": str(self.mode),
+                           "cell_size": self.cell_size, "subscribe_radius": self.subscribe_radius,
+                           "telemetry": self.telemetry, "bvc_every": self.bvc_every})
+
+    @staticmethod
+    def from_dict(d: Any) -> RunInfo:
+        """The run info in a decoded JSON reply; MessageError naming the missing or bad key."""
+        what = "run info"
+        mode = _require(d, "mode", (str,), what)
+        if mode not in RunMode.__members__.values():
+            raise MessageError(f"{what}.mode: {mode!r} is not one of {', '.join(RunMode)}")
+        return RunInfo(run=_require(d, "run", (str,), what), scenario=_require(d, "scenario", (dict,), what),
+                       mode=RunMode(mode), cell_size=float(_require(d, "cell_size", (int, float), what)),
+                       subscribe_radius=float(_require(d, "subscribe_radius", (int, float), what)),
+                       telemetry=bool(_require(d, "telemetry", (bool,), what)),
+                       bvc_every=int(_require(d, "bvc_every", (int,), what)))
+
+
+# keys of a summary that are not metrics (everything else a runner adds goes to ``extra``)
+_SUMMARY_KEYS = ("ok", "interrupted", "error", "run", "variant", "mode", "runner", "end_reason", "mcap", "logs")
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """A run's outcome, as every runner reports it: whether it was made, why it ended, the metrics (the fields
+    of ``world.metrics.RunMetrics``), and what else the runner measured (``extra``: the world's malformed
+    counts and timings, start-up times). :meth:`to_dict` is the flat JSON object the world publishes, the
+    recording keeps and ``--json`` prints."""
+
+    ok: bool
+    variant: str = ""
+    mode: str = RunMode.LOCKSTEP
+    runner: str = ""
+    run: str | None = None
+    end_reason: str | None = None
+    interrupted: bool = False
+    error: str | None = None
+    mcap: str | None = None
+    logs: str | None = None
+    metrics: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+    @staticmethod
+    def of_run(metrics: dict, end_reason: str, *, variant: str, mode: str, runner: str, run: str | None = None,
+               mcap: str | None = None, extra: dict | None = None) -> RunSummary:
+        """A run that was made (an interrupted one is made too, partially: ``ok`` is False for it)."""
+        interrupted = end_reason == EndReason.INTERRUPTED
+        return RunSummary(ok=not interrupted, variant=str(variant), mode=str(mode), runner=runner, run=run,
+                          end_reason=str(end_reason), interrupted=interrupted, mcap=mcap, metrics=dict(metrics),
+                          extra=dict(extra or {}))
+
+    @staticmethod
+    def not_made(error: str, *, run: str | None = None, interrupted: bool = False, variant: str = "",
+                 mode: str = RunMode.LOCKSTEP, runner: str = "") -> RunSummary:
+        """A run that could not be made (or was interrupted before it started): the reason, no metrics."""
+        return RunSummary(ok=False, error=error, run=run, interrupted=interrupted, variant=str(variant),
+                          mode=str(mode), runner=runner)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        """A field, a metric or an extra by its key in :meth:`to_dict`."""
+        return self.to_dict().get(key, default)
+
+    def replace(self, **changes) -> RunSummary:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        out: dict[str, Any] = {"ok": self.ok, "interrupted": self.interrupted, **self.metrics,
+                               "variant": self.variant, "end_reason": self.end_reason, "run": self.run,
+                               "mode": str(self.mode), "runner": self.runner, "mcap": self.mcap, **self.extra}
+        if self.error is not None:
+            out["error"] = self.error
+        if self.logs is not None:
+            out["logs"] = self.logs
+        return out
+
+    @staticmethod
+    def from_dict(d: Any) -> RunSummary:
+        """The summary in a decoded JSON object; MessageError when it is not one."""
+        ok = _require(d, "ok", (bool,), "run summary")
+        from voronav.world.metrics import METRIC_KEYS  # imported here: metrics imports this module
+
+        metrics = {k: d[k] for k in METRIC_KEYS if k in d}
+        extra = {k: v for k, v in d.items() if k not in _SUMMARY_KEYS and k not in metrics}
+        known = {k: d[k] for k in _SUMMARY_KEYS if k in d and k != "ok"}
+        return RunSummary(ok=ok, metrics=metrics, extra=extra, **known)
+
+
 MESSAGE_TYPES = (Beacon, RobotState, Command, ReservationRequest, ReservationReply, Tick, StepReply, CellBatch,
-                 RequestBatch, ReplyBatch, Progress)
+                 RequestBatch, CorridorHolder, CorridorState, ReplyBatch, Progress)
 _BY_TAG = {cls.TAG: cls for cls in MESSAGE_TYPES}
 _BY_NAME = {cls.__name__: cls for cls in MESSAGE_TYPES}
 _FIELD_TYPES = {cls: [(f.name, f.type) for f in fields(cls)] for cls in MESSAGE_TYPES}
@@ -338,6 +542,13 @@ def _check_str(val, where, name):
 
 def _make_checker(typ: str):
     """A fast checker ``(value, where, name) -> value`` for a field type string."""
+    if typ.endswith(" | None"):  # optional: None, or the inner type
+        inner_opt = _make_checker(typ[:-len(" | None")])
+
+        def check_optional(val, where, name):
+            return None if val is None else inner_opt(val, where, name)
+
+        return check_optional
     if typ == "float":
         return _check_float
     if typ == "int":

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 import shapely
@@ -85,6 +85,9 @@ class RunMetrics:
             else:
                 out[key] = val
         return out
+
+
+METRIC_KEYS: tuple[str, ...] = tuple(f.name for f in fields(RunMetrics))  # the metrics in a RunSummary
 
 
 def classify(arrived: np.ndarray, collided: np.ndarray, stalled: np.ndarray | None = None

@@ -20,48 +20,55 @@ import json
 import threading
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from voronav.world.bus import Inbox, open_session
-from voronav.world.corridors import detect_corridors
-from voronav.world.fleet import INTERRUPTED, Deliveries, FleetSim
+from voronav.world.bus import Inbox, open_session, zenoh_reason
+from voronav.world.corridors import scenario_corridors
+from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
+from voronav.world.fleet import STALL_WINDOW, Deliveries, FleetSim
 from voronav.world.keys import KeyExprError, Keys, cell_size_for
 from voronav.world.messages import (
     ERROR,
+    EndReason,
     Progress,
     ReplyBatch,
     RequestBatch,
     ReservationReply,
+    RunInfo,
+    RunMode,
+    RunSummary,
     StepReply,
-    decode,
     encode,
 )
 from voronav.world.recording import scene_every
 from voronav.world.scenario import Scenario, scenario_to_dict
 
-MODES = ("lockstep", "realtime")
+RUNNER = "processes"  # the summary's runner: a fleet of processes over Zenoh
 
 
 @dataclass
 class WorldOptions:
     """How the world runs a scenario (see the module docstring)."""
 
-    mode: str = "lockstep"
+    mode: RunMode = RunMode.LOCKSTEP
     mcap: Path | None = None
-    start_timeout: float = 180.0  # s for every agent and the service to become live
-    agent_timeout: float = 30.0  # lockstep: s to wait for a tick's replies before declaring a robot dead
+    start_timeout: float = START_TIMEOUT  # s for every agent and the service to become live
+    agent_timeout: float = AGENT_TIMEOUT  # lockstep: s to wait for a tick's replies before declaring a robot dead
     service_timeout: float = 5.0  # s to wait for the reservation service's answer
-    stall_window: float = 30.0
+    stall_window: float = STALL_WINDOW
     telemetry: bool = True
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"unknown mode {self.mode!r}; known: {', '.join(MODES)}")
+        try:
+            self.mode = RunMode(self.mode)
+        except ValueError:
+            raise ValueError(f"unknown mode {self.mode!r}; known: {', '.join(RunMode)}") from None
 
 
 def subscribe_radius(sc: Scenario) -> float:
@@ -95,19 +102,21 @@ class WorldShell:
         self.service_failures = 0
         self.timing: list[tuple[float, float, float]] = []  # per tick: publish, wait for replies, step (s)
         self.stop = threading.Event()
-        self.info = {"scenario": scenario_to_dict(scenario), "mode": opts.mode,
-                     "cell_size": cell_size_for(scenario.robot.sensing_radius),
-                     "subscribe_radius": subscribe_radius(scenario),
-                     "telemetry": opts.telemetry, "bvc_every": scene_every(scenario.dt), "run": keys.run}
-        self._info_bytes = json.dumps(self.info)
+        self.info = RunInfo(run=keys.run, scenario=scenario_to_dict(scenario), mode=opts.mode,
+                            cell_size=cell_size_for(scenario.robot.sensing_radius),
+                            subscribe_radius=subscribe_radius(scenario), telemetry=opts.telemetry,
+                            bvc_every=scene_every(scenario.dt))
+        self._info_bytes = self.info.to_json()
         self._pubs: dict[str, zenoh.Publisher] = {}
-        self._entities = [
-            session.declare_queryable(keys.scenario, self._on_scenario_query),
-            session.declare_subscriber(keys.all_steps, self._on_step),
-            session.liveliness().declare_subscriber(keys.alive_agents, self._on_agent_alive, history=True),
-            session.liveliness().declare_subscriber(keys.alive_service, self._on_service_alive, history=True),
-        ]
-        self._entities.append(session.liveliness().declare_token(keys.alive_world))
+        # every entity is undeclared when the shell closes, in reverse order (ExitStack)
+        self._entities = ExitStack()
+        for entity in (
+                session.declare_queryable(keys.scenario, self._on_scenario_query),
+                session.declare_subscriber(keys.all_steps, self._on_step),
+                session.liveliness().declare_subscriber(keys.alive_agents, self._on_agent_alive, history=True),
+                session.liveliness().declare_subscriber(keys.alive_service, self._on_service_alive, history=True),
+                session.liveliness().declare_token(keys.alive_world)):
+            self._entities.callback(_undeclare, entity)
 
     # ------------------------------------------------------------------ callbacks
     def _on_scenario_query(self, query: zenoh.Query) -> None:
@@ -154,6 +163,7 @@ class WorldShell:
         if pub is None:
             pub = self._pubs[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._entities.callback(_undeclare, pub)
         pub.put(data)
 
     def wait_ready(self) -> list[int]:
@@ -177,19 +187,15 @@ class WorldShell:
                                           timeout=self.opts.service_timeout):
                 if reply.ok is None:
                     continue
-                try:
-                    out = decode(bytes(reply.ok.payload), ReplyBatch)
-                except Exception:
-                    self.inbox.drop("service reply")
-                    continue
-                if len(out.replies) == len(d.requests):
+                out = self.inbox.decode(reply.ok, ReplyBatch, where="service reply")
+                if out is not None and len(out.replies) == len(d.requests):
                     return out
-        except Exception as exc:  # the session is closing
-            self.log(f"voronav world: reservation query failed: {exc}")
+        except zenoh.ZError as exc:  # the session is closing
+            self.log(f"voronav world: reservation query failed: {zenoh_reason(exc)}")
         self.service_failures += 1
         errors = [ReservationReply(r.robot, d.t, r.request_id, ERROR, r.corridor, r.direction, r.start, r.end,
                                    reason="reservation service unavailable") for r in d.requests]
-        return ReplyBatch(d.t, errors, 0, 0, 0, "[]")
+        return ReplyBatch(d.t, errors, 0, 0, 0, [])
 
     def _collect(self, fleet: FleetSim, tick: int, deadline_wall: float | None) -> dict[int, StepReply]:
         with self.cond:
@@ -232,7 +238,7 @@ class WorldShell:
     def run(self, fleet: FleetSim) -> None:
         """Tick until the run ends or :attr:`stop` is set."""
         start = time.monotonic()
-        realtime = self.opts.mode == "realtime"
+        realtime = self.opts.mode == RunMode.REALTIME
         while not fleet.done and not self.stop.is_set():
             t0 = time.perf_counter()
             d = fleet.begin_tick()
@@ -251,7 +257,7 @@ class WorldShell:
             if fleet.k % fleet.per_second == 0 or fleet.done:
                 self._progress(fleet)
         if self.stop.is_set() and not fleet.done:
-            fleet.end_reason = INTERRUPTED
+            fleet.end_reason = EndReason.INTERRUPTED
         self._progress(fleet)
 
     def _progress(self, fleet: FleetSim) -> None:
@@ -277,22 +283,25 @@ class WorldShell:
         out["world_cpu_s"] = float(use.ru_utime + use.ru_stime)
         return out
 
-    def publish_result(self, summary: dict) -> None:
-        self._put(self.keys.result, json.dumps(summary).encode())
+    def publish_result(self, summary: RunSummary) -> None:
+        self._put(self.keys.result, json.dumps(summary.to_dict()).encode())
 
     def close(self) -> None:
-        for entity in [*self._pubs.values(), *self._entities]:
-            try:
-                entity.undeclare()
-            except Exception:  # gone with the session
-                pass
+        self._entities.close()
+
+
+def _undeclare(entity) -> None:
+    try:
+        entity.undeclare()
+    except zenoh.ZError:  # already gone with the session
+        pass
 
 
 def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
               stop: threading.Event | None = None, log: Callable[[str], None] = print,
-              on_progress: Callable[[Progress], None] | None = None) -> dict:
-    """Run a scenario as the world process; the summary (metrics, end reason, counters). ``summary["ok"]`` is
-    False when the run could not be made (agents or the service never became live)."""
+              on_progress: Callable[[Progress], None] | None = None) -> RunSummary:
+    """Run a scenario as the world process; the summary (metrics, end reason, counters). ``summary.ok`` is
+    False when the run could not be made (agents or the service never became live) or was interrupted."""
     from voronav.world.recording import RunRecorder
 
     keys = Keys(run)
@@ -309,32 +318,31 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
                     f"{len(missing)} agents never became live (e.g. {missing[:5]})" if missing
                     else "the reservation service never became live")
                 log(f"voronav world: {why}")
-                summary = {"ok": False, "error": why, "run": run, "interrupted": shell.stop.is_set()}
+                summary = RunSummary.not_made(why, run=run, interrupted=shell.stop.is_set(),
+                                              variant=scenario.planner.variant, mode=opts.mode, runner=RUNNER)
                 shell.publish_result(summary)
                 return summary
             live_at = time.perf_counter() - wall0
             if opts.mcap is not None:
-                corridors = detect_corridors(scenario.world, scenario.robot.radius, margin=scenario.planner.margin)
+                corridors = scenario_corridors(scenario)
                 recorder = RunRecorder(opts.mcap, scenario, corridors,
                                        meta={"run": run, "mode": opts.mode, "variant": scenario.planner.variant,
-                                             "stall_window": opts.stall_window, "runner": "processes",
-                                             **opts.meta})
+                                             "stall_window": opts.stall_window, "runner": RUNNER, **opts.meta})
             fleet = FleetSim(scenario, stall_window=opts.stall_window, sink=recorder)
             shell.run(fleet)
             metrics = fleet.finish(time.perf_counter() - wall0)
-            interrupted = fleet.end_reason == INTERRUPTED
-            summary = {"ok": not interrupted, "interrupted": interrupted, **metrics.to_dict(),
-                       "variant": scenario.planner.variant, "end_reason": fleet.end_reason, "run": run,
-                       "mode": opts.mode, "malformed": shell.inbox.total, "malformed_by_key": dict(
-                           shell.inbox.dropped), "service_failures": shell.service_failures,
-                       "world_ready_after": live_at, "mcap": str(opts.mcap) if opts.mcap else None,
-                       **shell.timing_summary()}
+            summary = RunSummary.of_run(
+                metrics.to_dict(), fleet.end_reason, variant=scenario.planner.variant, mode=opts.mode,
+                runner=RUNNER, run=run, mcap=str(opts.mcap) if opts.mcap else None,
+                extra={"malformed": shell.inbox.total, "malformed_by_key": dict(shell.inbox.dropped),
+                       "service_failures": shell.service_failures, "world_ready_after": live_at,
+                       **shell.timing_summary()})
             if recorder is not None:
-                recorder.finish(summary)
+                recorder.finish(summary.to_dict())
                 recorder = None
             shell.publish_result(summary)
             return summary
         finally:
             if recorder is not None:  # an exception: still leave a readable file
-                recorder.finish({"ok": False, "end_reason": "world error"})
+                recorder.finish(RunSummary.not_made("world error", run=run).to_dict())
             shell.close()

@@ -175,11 +175,19 @@ def robot_state_dicts(st: WorldState, tick: int) -> list[dict]:
     return out
 
 
-def step_dict(s: StepReply, cost_to_go: float) -> dict:
-    """A robot's step as a ``voronav.RobotStep`` message (exact values: ``load_run`` reads them back)."""
-    return {"robot": s.robot, "tick": s.tick, "t": s.t, "v": s.v, "omega": s.omega, "remaining": s.remaining,
-            "cost_to_go": cost_to_go, "tick_ms": s.tick_ms, "replans": s.replans, "status": s.status,
-            "neighbours": s.neighbours, "path_id": s.path_id, "requests": len(s.requests), "costs": s.costs}
+def step_dict(s: StepReply, cost_to_go: float | None) -> dict:
+    """A robot's step as a ``voronav.RobotStep`` message (exact values: ``load_run`` reads them back).
+    ``remaining`` is there only on the ticks it was measured and ``cost_to_go`` from the first measurement on
+    (a plot then has no points where there is no value); ``costs`` lists the candidates that have a path."""
+    out = {"robot": s.robot, "tick": s.tick, "t": s.t, "v": s.v, "omega": s.omega, "tick_ms": s.tick_ms,
+           "replans": s.replans, "status": s.status, "neighbours": s.neighbours, "path_id": s.path_id,
+           "requests": len(s.requests),
+           "costs": [{"candidate": i, "cost": c} for i, c in enumerate(s.costs) if c is not None]}
+    if s.remaining is not None:
+        out["remaining"] = s.remaining
+    if cost_to_go is not None:
+        out["cost_to_go"] = cost_to_go
+    return out
 
 
 class RunRecorder:
@@ -228,7 +236,7 @@ class RunRecorder:
         self._json(SCENE_MAP, 0.0, scene.map_update(tuple(scenario.world.bounds), obstacles))
         self._json(SCENE_CORRIDORS, 0.0, scene.corridors_update(0.0, self._corridor_dicts, {}))
         self._status = {rid: "driving" for rid in ids}
-        self._cost_to_go = dict.fromkeys(ids, -1.0)
+        self._cost_to_go: dict[int, float] = {}  # each robot's last measured cost-to-go
         self._bvc: dict[int, list] = {}
         self._undrawn: WorldState | None = None  # the last state, when it is not on /scene/robots yet
         self._initial_written = False
@@ -302,7 +310,7 @@ class RunRecorder:
     # ------------------------------------------------------------------ the Sink protocol
     def on_service(self, t: float, requests: list[ReservationRequest], result: ReplyBatch) -> None:
         self._msg(REQUESTS, t, {"t": t, "requests": [_fields(r) for r in requests]})
-        corridors = json.loads(result.corridors)
+        corridors = [c.to_dict() for c in result.corridors]
         self._msg(REPLIES, t, {"t": t, "replies": [_fields(r) for r in result.replies],
                                "granted": result.granted, "denied": result.denied, "expired": result.expired,
                                "corridors": corridors})
@@ -326,9 +334,9 @@ class RunRecorder:
         bvc_tick = deliveries.tick % self.bvc_every == 0
         for rid in sorted(steps):
             s = steps[rid]
-            if s.remaining >= 0:
+            if s.remaining is not None:
                 self._cost_to_go[rid] = s.remaining
-            self._json(self._robot_channels(rid)[1], t, step_dict(s, self._cost_to_go.get(rid, -1.0)))
+            self._json(self._robot_channels(rid)[1], t, step_dict(s, self._cost_to_go.get(rid)))
             self._status[rid] = STATUS_NAMES.get(s.status, "driving")
             if s.path:
                 self._msg(PATH, t, {"robot": rid, "t": t, "path_id": s.path_id, "points": s.path})

@@ -82,12 +82,9 @@ from shapely.geometry import Polygon
 
 from voronav.world.errors import ScenarioError
 from voronav.world.geometry import WorldMap, polygon_from_coords
+from voronav.world.messages import Variant
 
-# independent: each robot follows its own lattice path, no avoidance; bvc: + Buffered Voronoi Cells with a
-# one-tick buffer (the plain method); bvc-lag: + the lag-aware buffer (how far a neighbour can have moved since
-# its beacon); congestion: + congestion replanning; full: + corridor reservation (the paper's method; congestion
-# and full use the lag-aware buffer); orca: lattice paths followed with ORCA (RVO2) instead of BVC.
-VARIANTS: tuple[str, ...] = ("independent", "bvc", "bvc-lag", "congestion", "full", "orca")
+VARIANTS: tuple[str, ...] = tuple(v.value for v in Variant)  # see Variant
 AGENT_SOURCES: tuple[str, ...] = ("generator", "list", "scen")
 GENERATORS: tuple[str, ...] = ("rows",)
 DEFAULT_CELL_SIZE = 1.0

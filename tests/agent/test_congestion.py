@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from voronav.agent.congestion import CongestionParams, Neighbours, choose, congestion_terms, positions_at, sample_times
+from voronav.agent.congestion import CongestionParams, choose, congestion_terms, positions_at, sample_times
+from voronav.agent.neighbours import Neighbours
 
 R = 0.3
 P = CongestionParams(k_c=1.0, k_g=1.0, k_n=1.0, horizon=4.0, step=0.25)
@@ -16,7 +17,7 @@ def _straight(direction, speed=1.0, start=(0.0, 0.0)):
 def _nb(points, velocities=None):
     p = np.asarray(points, float).reshape(-1, 2)
     v = np.zeros_like(p) if velocities is None else np.asarray(velocities, float).reshape(-1, 2)
-    return Neighbours(p, v, np.full(len(p), R))
+    return Neighbours.moving(p, v, np.full(len(p), R))
 
 
 def test_goal_term_is_extra_travel_time_over_the_best():

@@ -1,26 +1,79 @@
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
-from voronav.agent.control import (
-    ControllerParams,
-    FollowState,
-    UnicycleLimits,
-    follow_path,
-    track,
-    unicycle_step,
-    wrap_angle,
-)
+from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell, furthest_inside_along_path
+from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, track, wrap_angle
 from voronav.agent.planner import Path
 from voronav.world.scenario import RobotSpec
 
 LIM = UnicycleLimits.from_robot(RobotSpec())  # v 1.0, ω 2.0, a 1.0, α 4.0, radius 0.3
 DT = 0.1
 PARAMS = ControllerParams()
+
+
+# ------------------------------------------------------------------------------------------- test drivers
+# The controller's closed-loop tests drive it with a minimal follower and an exact integrator of their own (the
+# product's follower is agent.tracker, tested with the agent core; the world integrates in world.sim).
+@dataclass(frozen=True)
+class FollowParams:
+    lookahead: float = 0.6  # m along the path from the robot's projection to the target point
+    projection_window: float = 1.0  # m of path ahead of the current progress searched for the projection
+    goal_tolerance: float = 0.05  # m: within this of the path's last sample the path is done
+
+
+FOLLOW = FollowParams()
+
+
+class FollowState(NamedTuple):
+    """Result of ``follow_path``: progress along the path, the point to drive to, and whether the path is done."""
+
+    progress_index: int
+    target: np.ndarray  # (x, y)
+    done: bool
+
+
+def unicycle_step(pose: Sequence[float], v: float, omega: float, dt: float) -> np.ndarray:
+    """The exact pose after driving at constant (v, ω) for dt (heading not wrapped)."""
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    d = arc_displacement(th, v, omega, dt)
+    return np.array([x + d[0], y + d[1], th + omega * dt])
+
+
+# ============================================================================================ following
+def follow_path(path: Path, progress_index: int, pose: Sequence[float], cell: HalfPlanes | None,
+                params: FollowParams = FOLLOW) -> FollowState:
+    """The robot's new progress index (nearest sample within the projection window ahead), and the target: the
+    sample ``lookahead`` metres further, clipped to the last sample before the path leaves the cell."""
+    n = path.x.shape[0]
+    if n == 0:
+        raise ValueError("empty path")
+    k0 = int(np.clip(progress_index, 0, n - 1))
+    px, py = float(pose[0]), float(pose[1])
+    # Search forward only: progress never goes back, so a path that passes near itself cannot pull the robot back.
+    k_end = int(np.searchsorted(path.s, path.s[k0] + params.projection_window, side="right"))
+    k_end = max(k_end, k0 + 1)
+    d2 = (path.x[k0:k_end] - px) ** 2 + (path.y[k0:k_end] - py) ** 2
+    k = k0 + int(np.argmin(d2))
+
+    goal_d = math.hypot(path.x[-1] - px, path.y[-1] - py)
+    done = goal_d <= params.goal_tolerance and path.s[-1] - path.s[k] <= params.lookahead + 1e-9
+
+    j = min(int(np.searchsorted(path.s, path.s[k] + params.lookahead, side="left")), n - 1)
+    if cell is not None:
+        if not cell.contains(np.array([path.x[k], path.y[k]])):
+            # Algorithm 1: the next position is not in the BVC, so the robot holds where it is.
+            return FollowState(k, np.array([px, py]), done)
+        j = min(j, furthest_inside_along_path(cell, path.x, path.y, k))
+    return FollowState(k, np.array([path.x[j], path.y[j]]), done)
+
+
 
 coord = st.floats(-5.0, 5.0)
 angle = st.floats(-math.pi, math.pi)
@@ -142,31 +195,30 @@ def test_clearance_slows_the_robot_before_a_wall():
 def test_follow_path_projection_lookahead_and_cell_clip():
     x = np.linspace(0.0, 5.0, 101)  # 5 cm samples
     path = _path(x, np.zeros_like(x))
-    st0 = follow_path(path, 0, (1.02, 0.1, 0.0), None, PARAMS)
+    st0 = follow_path(path, 0, (1.02, 0.1, 0.0), None)
     assert isinstance(st0, FollowState)
     assert st0.progress_index == 20 and st0.target[0] == pytest.approx(1.6) and not st0.done
     # Progress never goes back, and the projection only looks a window ahead.
-    assert follow_path(path, 30, (1.0, 0.0, 0.0), None, PARAMS).progress_index == 30
-    assert follow_path(path, 0, (4.0, 0.0, 0.0), None, PARAMS).progress_index == 20
+    assert follow_path(path, 30, (1.0, 0.0, 0.0), None).progress_index == 30
+    assert follow_path(path, 0, (4.0, 0.0, 0.0), None).progress_index == 20
     # The cell cuts the path at x = 1.3: the target is the last sample inside.
     cell = HalfPlanes(np.array([[1.0, 0.0]]), np.array([1.3]))
-    k, target, done = follow_path(path, 0, (1.0, 0.0, 0.0), cell, PARAMS)
+    k, target, done = follow_path(path, 0, (1.0, 0.0, 0.0), cell)
     assert k == 20 and target[0] == pytest.approx(1.3)
     # The next sample is outside the cell: hold position (Algorithm 1).
-    k, target, done = follow_path(path, 20, (1.34, 0.05, 0.0), HalfPlanes(np.array([[1.0, 0.0]]), np.array([1.31])),
-                                  PARAMS)
+    k, target, done = follow_path(path, 20, (1.34, 0.05, 0.0), HalfPlanes(np.array([[1.0, 0.0]]), np.array([1.31])))
     assert k == 27
     np.testing.assert_allclose(target, [1.34, 0.05])
     # Done at the end only.
-    assert follow_path(path, 90, (4.98, 0.01, 0.0), None, PARAMS).done
-    assert not follow_path(path, 90, (4.9, 0.0, 0.0), None, PARAMS).done
+    assert follow_path(path, 90, (4.98, 0.01, 0.0), None).done
+    assert not follow_path(path, 90, (4.9, 0.0, 0.0), None).done
 
 
 def _run(path: Path, pose0, steps: int = 400):
     pose, v, w, k = np.asarray(pose0, float), 0.0, 0.0, 0
     worst = 0.0
     for _ in range(steps):
-        k, target, done = follow_path(path, k, pose, None, PARAMS)
+        k, target, done = follow_path(path, k, pose, None)
         if done:
             break
         v, w = track(pose, v, w, target, None, LIM, DT, PARAMS)
@@ -180,7 +232,7 @@ def test_closed_loop_straight_path():
     path = _path(x, np.full_like(x, 1.0))
     pose, done, worst = _run(path, (0.0, 1.0, 0.0))
     assert done and worst < 0.1
-    assert math.hypot(pose[0] - 8.0, pose[1] - 1.0) <= PARAMS.goal_tolerance
+    assert math.hypot(pose[0] - 8.0, pose[1] - 1.0) <= FOLLOW.goal_tolerance
 
 
 @pytest.mark.parametrize("radius", [0.5, 1.0, 2.0])
@@ -192,7 +244,7 @@ def test_closed_loop_quarter_circle(radius):
     path = _path(x, y)
     pose, done, worst = _run(path, (x[0], y[0], 0.0))
     assert done and worst < 0.1
-    assert math.hypot(pose[0] - x[-1], pose[1] - y[-1]) <= PARAMS.goal_tolerance
+    assert math.hypot(pose[0] - x[-1], pose[1] - y[-1]) <= FOLLOW.goal_tolerance
 
 
 def test_closed_loop_with_cells_two_robots_head_on():
@@ -208,7 +260,7 @@ def test_closed_loop_with_cells_two_robots_head_on():
         for i in range(2):
             j = 1 - i
             cell = buffered_voronoi_cell(poses[i][:2], LIM.radius, poses[j][None, :2], [LIM.radius])
-            prog[i], target, _ = follow_path(paths[i], prog[i], poses[i], cell, PARAMS)
+            prog[i], target, _ = follow_path(paths[i], prog[i], poses[i], cell)
             vel[i] = track(poses[i], *vel[i], target, cell, LIM, DT, PARAMS)
             new.append(unicycle_step(poses[i], *vel[i], DT))
         poses = new

@@ -171,7 +171,7 @@ def test_the_core_uses_orca_and_no_cell():
     # a robot driving straight at it, 1.5 m ahead
     ahead = _beacon(99, x + 1.5 * math.cos(th), y + 1.5 * math.sin(th), th + math.pi, 1.0)
     act = core.step(Observation(0.0, st, (ahead,)))
-    assert core.last_cell is None and act.telemetry["neighbours"] == 1
+    assert core.last_cell is None and act.telemetry.neighbours == 1
     assert abs(act.command.omega) > 0.05 or act.command.v < 0.95  # it reacts: turns or slows
     free = AgentCore(a, cfg, lat, (), sc.world.rasterize(0.05)).step(Observation(0.0, st))
     assert free.command.v == pytest.approx(1.0) and abs(free.command.omega) < 0.2

@@ -244,8 +244,8 @@ def test_a_run_that_could_not_be_made_leaves_only_its_logs(tmp_path):
     mcap = tmp_path / "never.mcap"
     # the world gives up at once: no agent can be live 10 ms after it starts
     fr = run_fleet(sc, FleetOptions(mcap=mcap, extra_world_args=["--start-timeout", "0.01"]), log=lambda m: None)
-    assert fr.summary["ok"] is False and "never became live" in fr.summary["error"]
-    assert not mcap.exists() and "mcap" not in fr.summary
-    logs = Path(fr.summary["logs"])
+    assert fr.summary.ok is False and "never became live" in fr.summary.error
+    assert not mcap.exists() and fr.summary.mcap is None
+    logs = Path(fr.summary.logs)
     assert logs == mcap.with_suffix(".logs").absolute() and (logs / "world.log").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["never.logs"]

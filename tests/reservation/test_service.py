@@ -22,6 +22,8 @@ from voronav.world.messages import (
     RequestBatch,
     ReservationReply,
     ReservationRequest,
+    RunInfo,
+    RunMode,
     decode,
     encode,
 )
@@ -41,8 +43,9 @@ def _wait(pred, timeout=20.0):
 def service():
     router, endpoint = open_router()
     keys = Keys("svc-test")
-    info = {"scenario": scenario_to_dict(load_scenario("env1", agents=2))}
-    q = router.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, json.dumps(info)))
+    info = RunInfo(run=keys.run, scenario=scenario_to_dict(load_scenario("env1", agents=2)),
+                   mode=RunMode.LOCKSTEP, cell_size=12.0, subscribe_radius=6.7).to_json()
+    q = router.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, info))
     stop = threading.Event()
     logs = []
     th = threading.Thread(target=serve, args=(keys.run, endpoint), kwargs={"stop": stop, "log": logs.append},
@@ -91,7 +94,7 @@ def test_book_deny_state_and_errors(service):
     assert _state(router, keys, 0)[0]["direction"] == FORWARD
     err = _ask(router, keys, ReservationRequest(1, 1, 0.0, "a", BOOK, 0, FORWARD, 0.0, 10.0)).ok
     assert decode(bytes(err.payload)).status == GRANTED  # a resend gets the same answer
-    for junk in (b"junk", encode(ReplyBatch(0.0, [], 0, 0, 0, "[]"))):  # garbage; a message of the wrong type
+    for junk in (b"junk", encode(ReplyBatch(0.0, [], 0, 0, 0, []))):  # garbage; a message of the wrong type
         replies = list(router.get(keys.reservation, payload=junk, timeout=5.0))
         assert len(replies) == 1 and replies[0].err is not None
         assert "error" in json.loads(bytes(replies[0].err.payload))

@@ -199,9 +199,10 @@ def test_an_interrupted_in_process_run_says_so(tmp_path, capsys):
     ticks = iter(range(10**6))
     mcap = tmp_path / "cut.mcap"
     _, summary = run_recorded(sc, mcap, should_stop=lambda: next(ticks) >= 150)  # "Ctrl-C" at tick 150
-    assert summary["interrupted"] is True and summary["ok"] is False
-    assert summary["sim_time"] == pytest.approx(15.0) and summary["end_reason"] == "interrupted"
-    assert summary["arrived"] == 0 and summary["deadlocked"] == 4  # still on their way
+    assert summary.interrupted is True and summary.ok is False and summary.end_reason == "interrupted"
+    doc = summary.to_dict()
+    assert doc["sim_time"] == pytest.approx(15.0)
+    assert doc["arrived"] == 0 and doc["deadlocked"] == 4  # still on their way
     assert main(["report", str(mcap), "--json"]) == 0
     out = capsys.readouterr().out
     doc = json.loads(out.strip().splitlines()[-1])

@@ -11,7 +11,7 @@ from voronav.tools.cli import main
 from voronav.tools.inprocess import run_inprocess
 from voronav.tools.runfile import load_run, recompute_metrics, table
 from voronav.tools.sweep import COLUMNS, _parse, expand_grid, read_rows, run_sweep, summarize
-from voronav.world.corridors import detect_corridors
+from voronav.world.corridors import scenario_corridors
 from voronav.world.errors import VoronavError
 from voronav.world.recording import RunRecorder
 from voronav.world.scenario import load_scenario
@@ -176,7 +176,7 @@ def test_with_every_beacon_lost_bvc_sees_no_one_and_collides(tmp_path, variant):
 
     sc = replace(sc, channel=replace(sc.channel, beacons=replace(sc.channel.beacons, loss=1.0)))
     mcap = tmp_path / "lost.mcap"
-    rec = RunRecorder(mcap, sc, detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin),
+    rec = RunRecorder(mcap, sc, scenario_corridors(sc),
                       meta={"variant": variant})
     res = run_inprocess(sc, sink=rec)
     rec.finish(res.metrics.to_dict())

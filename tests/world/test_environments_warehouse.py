@@ -7,7 +7,7 @@ import math
 import pytest
 
 from voronav.world import environments as env
-from voronav.world.corridors import detect_corridors
+from voronav.world.corridors import scenario_corridors
 from voronav.world.errors import ScenarioError
 from voronav.world.scenario import load_scenario
 
@@ -60,7 +60,7 @@ def test_warehouse_straight_trips_average_37_to_45_m(warehouse) -> None:
 
 
 def test_warehouse_corridors_are_its_passages(warehouse) -> None:
-    corridors = detect_corridors(warehouse.world, warehouse.robot.radius, margin=warehouse.planner.margin)
+    corridors = scenario_corridors(warehouse)
     assert len(corridors) == env.WAREHOUSE_PASSAGES == 12
     xs = sorted(round((c.ends[0][0] + c.ends[1][0]) / 2, 1) for c in corridors)
     assert xs == pytest.approx(env.warehouse_passages())

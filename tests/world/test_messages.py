@@ -10,6 +10,8 @@ from voronav.world.messages import (
     Beacon,
     CellBatch,
     Command,
+    CorridorHolder,
+    CorridorState,
     MessageError,
     Progress,
     ReplyBatch,
@@ -35,8 +37,12 @@ EXAMPLES = [
               [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]], [1.0, 2.5]),
     CellBatch(15, 1.5, 0, 1, [BEACON], [[1, 4]]),
     RequestBatch(1.5, [REQ, REQ]),
-    ReplyBatch(1.5, [REP], 3, 1, 0, "[]"),
+    ReplyBatch(1.5, [REP], 3, 1, 0, [CorridorState(2, "reserved", 1, 0.5, 9.0, [CorridorHolder(4, 1, 0.5, 9.0)]),
+                                     CorridorState(3, "free", 0, None, None, [])]),
+    StepReply(3, 16, 1.6, 0.0, 0.0, BEACON, [], None, 0.5, 4, 1, 0, 2, [], [], [None, 2.5]),  # nothing measured
     Progress(15, 1.5, 10, 2, 0, 10, 0),
+    CorridorHolder(4, 1, 0.5, 9.0),
+    CorridorState(3, "free", 0, None, None, []),
 ]
 
 

@@ -20,7 +20,7 @@ from voronav.tools.cli import main
 from voronav.tools.inprocess import run_inprocess
 from voronav.tools.runfile import load_run, recompute_metrics, table
 from voronav.world import recording, scene
-from voronav.world.corridors import detect_corridors
+from voronav.world.corridors import scenario_corridors
 from voronav.world.recording import RunRecorder, robot_of_topic, scene_every
 from voronav.world.scenario import load_scenario
 
@@ -31,7 +31,7 @@ SHARED = Path("/work/shared/foxglove-schemas")
 
 def _record(path: Path, **kw) -> Path:
     sc = load_scenario(str(ROOM))
-    rec = RunRecorder(path, sc, detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin),
+    rec = RunRecorder(path, sc, scenario_corridors(sc),
                       meta={"variant": sc.planner.variant, "runner": "inprocess", "stall_window": 30.0}, **kw)
     res = run_inprocess(sc, sink=rec)
     rec.finish({**res.metrics.to_dict(), "end_reason": res.end_reason})
@@ -179,12 +179,12 @@ def test_steps_are_per_robot_and_cost_to_go_holds_the_last_measurement(room):
         rows = _json(msgs, f"/robot/{rid}/step")
         assert rows and all(r["robot"] == rid for r in rows)
         assert [r["tick"] for r in rows] == list(range(len(rows)))
-        last = -1.0
+        last = None
         for r in rows:
-            if r["remaining"] >= 0:
+            if "remaining" in r:  # measured this tick
                 last = r["remaining"]
-            assert r["cost_to_go"] == last
-        measured = [r["remaining"] for r in rows if r["remaining"] >= 0]
+            assert r.get("cost_to_go") == last  # absent until the first measurement, then held
+        measured = [r["remaining"] for r in rows if "remaining" in r]
         assert len(measured) >= len(rows) // 10 - 1 and measured[0] > 2 * measured[-1]  # it got closer
 
 
@@ -271,7 +271,9 @@ def test_layout_names_recorded_topics_and_plots_numbers(room):
         topic, field = path.split(".", 1)
         declared = _foxglove_parse(json.loads(schemas[channels[topic].schema_id].data))
         assert declared[field] in ("number", "integer"), path
-        values = [json.loads(data)[field] for _t, data in msgs[topic]]
+        # a field may be absent from a message (no value then, e.g. before the first measurement): no point
+        values = [m[field] for m in (json.loads(data) for _t, data in msgs[topic]) if field in m]
+        assert len(values) >= len(msgs[topic]) // 2, path  # most messages have a point
         assert all(isinstance(v, (int, float)) and math.isfinite(v) for v in values), path
 
 
@@ -310,6 +312,13 @@ def _as_old_layout(new: Path, old: Path) -> Path:
                 continue
             if per_robot:  # a step
                 step = json.loads(m.data)
+                # what older recordings wrote: -1 for "not measured", every candidate's cost with 1e9 for "no path"
+                step["remaining"] = step.get("remaining", -1.0)
+                n = max([c["candidate"] for c in step["costs"]], default=-1) + 1
+                costs = [1e9] * n
+                for c in step["costs"]:
+                    costs[c["candidate"]] = c["cost"]
+                step["costs"] = costs
                 data = msgpack.packb({k: step[k] for k in OLD_STEP_KEYS})
                 topic, encoding = "/agent/step", "msgpack"
             elif topic == "/world/events":

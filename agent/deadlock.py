@@ -1,0 +1,131 @@
+"""Deadlock resolution, which the paper does not treat: yield, temporary obstacles, the right-hand step.
+
+A robot that has not advanced along its path for ``stuck_time`` (while not holding for a corridor) yields: the
+neighbours blocking it that have priority (a lower id) or will not move again become temporary obstacles for
+``yield_time`` and it replans around them, as the paper does for reserved corridors. When that leaves no path it
+falls back on the right-hand rule of the BVC method (Zhou et al. 2017): it steps to the right of the line
+towards its nearest neighbour for up to ``detour_time``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from shapely.geometry import Point
+
+from voronav.agent.bvc import HalfPlanes
+from voronav.agent.neighbours import Neighbours
+from voronav.agent.tracker import PathTracker
+
+
+@dataclass(frozen=True)
+class DeadlockParams:
+    stuck_time: float = 2.0  # s without advancing before the robot yields
+    stuck_progress: float = 0.05  # m of path progress that counts as advancing
+    yield_gap: float = 0.6  # neighbours closer than this (gap between disks, m) count as blocking
+    yield_time: float = 6.0  # s the neighbours yielded to stay temporary obstacles
+    yield_margin: float = 0.15  # a yielded-to neighbour's obstacle: both radii plus this (m) ...
+    obstacle_clear: float = 0.1  # ... but ending this far short of the robot itself (m) ...
+    obstacle_min: float = 0.05  # ... and never smaller than this (m)
+    obstacle_resolution: int = 8  # segments per quarter circle of those disks
+    detour_distance: float = 0.8  # m of the right-hand step
+    detour_time: float = 3.0  # s the step is driven at most
+    detour_reached: float = 0.1  # m: this close to the step's end, it is done
+    detour_tilt: float = 0.6  # each side step leans away from the neighbour by this (a unit-length share)
+    detour_clearance: float = 0.1  # the step's end must be this clear of walls, over the radius (m)
+
+
+class DeadlockResolver:
+    """Notices a robot that no longer advances and gets it moving again (see the module docstring)."""
+
+    def __init__(self, robot: int, radius: float, params: DeadlockParams | None = None, *,
+                 clearance: Callable[[float, float], float] | None = None,
+                 allowed: Callable[[np.ndarray], bool] = lambda xy: True) -> None:
+        self.robot = robot
+        self.radius = radius
+        self.params = params or DeadlockParams()
+        self.clearance = clearance  # raster clearance lookup (m), for where a step may end
+        self.allowed = allowed  # False where a step must not end (a corridor the robot holds no lease of)
+        self._mark = (0.0, -1.0, 0)  # (time, path arc length, path id) when the robot last advanced
+        self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
+        self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
+        self.detours = 0
+        self.yields = 0
+
+    # ------------------------------------------------------------------ temporary obstacles
+    def obstacles(self) -> tuple:
+        """The disks of the neighbours yielded to, while the yield lasts."""
+        return self._yield[0] if self._yield is not None else ()
+
+    def yield_over(self, t: float) -> bool:
+        """True (once) when the yield has lasted ``yield_time``: the goal field must forget its obstacles."""
+        if self._yield is not None and t >= self._yield[1]:
+            self._yield = None
+            return True
+        return False
+
+    def forget_yield(self) -> None:
+        """The robot stands inside a yielded-to disk: plan without them."""
+        self._yield = None
+
+    # ------------------------------------------------------------------ the tick
+    def resolve(self, t: float, pose: np.ndarray, cell: HalfPlanes | None, nb: Neighbours, holding: bool,
+                tracker: PathTracker, target: np.ndarray, replan: Callable[[], bool],
+                retarget: Callable[[], np.ndarray]) -> np.ndarray:
+        """The point to drive to: ``target``, or a detour when the robot is stuck. ``holding``: it is held on
+        purpose (a stop point, waiting for a corridor), which is not being stuck. ``replan()`` recomputes the goal
+        field around :meth:`obstacles` (False when there is no path); ``retarget()`` is the target on the new
+        path."""
+        p = self.params
+        s_now = tracker.arc_length
+        mark_t, mark_s, mark_path = self._mark
+        if mark_path != tracker.path_id:
+            mark_s = -1.0  # a new path: progress on it is measured afresh
+        if s_now > mark_s + p.stuck_progress or holding:
+            self._mark = (t, s_now, tracker.path_id)
+        if self._detour is not None:
+            goal, until = self._detour
+            if t < until and math.hypot(goal[0] - pose[0], goal[1] - pose[1]) > p.detour_reached:
+                return goal
+            self._detour = None
+            self._mark = (t, s_now, tracker.path_id)
+        if cell is None or not len(nb) or t - self._mark[0] < p.stuck_time:
+            return target
+        self._mark = (t, s_now, tracker.path_id)
+        gap = np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1]) - nb.r - self.radius
+        yield_to = (gap < p.yield_gap) & ((nb.ids < self.robot) | nb.parked())
+        if yield_to.any() and self._yield is None:
+            d = gap[yield_to] + nb.r[yield_to] + self.radius
+            disks = tuple(Point(float(x), float(y)).buffer(
+                float(max(p.obstacle_min, min(r + self.radius + p.yield_margin, dd - p.obstacle_clear))),
+                p.obstacle_resolution) for (x, y), r, dd in zip(nb.p[yield_to], nb.r[yield_to], d))
+            self._yield = (disks, t + p.yield_time)
+            self.yields += 1
+            if replan():
+                return retarget()
+            self._yield = None
+        return self._right_hand_step(t, pose, nb)
+
+    def _right_hand_step(self, t: float, pose: np.ndarray, nb: Neighbours) -> np.ndarray:
+        """To the right of the line towards the nearest neighbour; where a wall stands there, back away from the
+        neighbour instead, and only then to the left (each tilted away from the neighbour: sliding exactly along
+        the cell's boundary leaves no room to move)."""
+        p = self.params
+        j = int(np.argmin(np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1])))
+        a = nb.p[j] - pose[:2]
+        a /= max(float(np.hypot(*a)), 1e-9)
+        right, left = np.array([a[1], -a[0]]) - p.detour_tilt * a, np.array([-a[1], a[0]]) - p.detour_tilt * a
+        options = (right / np.linalg.norm(right), -a, left / np.linalg.norm(left))
+        goal = pose[:2]
+        for direction in options:
+            cand = pose[:2] + p.detour_distance * direction
+            if self.allowed(cand) and (self.clearance is None or
+                                       float(self.clearance(cand[0], cand[1])) >= self.radius + p.detour_clearance):
+                goal = cand
+                break
+        self._detour = (goal, t + p.detour_time)
+        self.detours += 1
+        return goal

@@ -1,0 +1,168 @@
+"""The corridor gate: everything that stands between a robot and a narrow corridor (variant ``full``).
+
+It books ahead, extends and releases through the :class:`~voronav.agent.corridor_client.CorridorClient` (the
+paper's Section V) and turns its answers into where the robot may go this tick:
+
+* a **stop point** before an entry not yet granted;
+* the **mouth queue**: within ``queue_radius`` of the next entry only the robot closest to it drives, the others
+  hold at the edge of that zone (or where they are), and one that is in the way of the robot ahead backs away;
+* the **holding point** of a robot whose every route is blocked: where the denial found it, or beside its stop
+  point, clear of the entry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from voronav.agent.corridor_client import ClientOutput, CorridorClient, CorridorParams
+from voronav.agent.neighbours import Neighbours
+from voronav.agent.tracker import PathTracker
+from voronav.world.corridors import Corridor
+from voronav.world.geometry import ClearanceGrid
+from voronav.world.messages import DRIVING, ReservationReply, ReservationRequest
+
+
+@dataclass(frozen=True)
+class GateParams:
+    queue_radius: float = 2.0  # near a corridor entry, give way to robots closer to it (m)
+    queue_lookout: float = 2.0  # the queue is looked at from this far beyond the zone's edge (m)
+    retreat_gap: float = 0.5  # in the zone, a robot this close (gap between disks, m) to the one ahead backs off
+    retreat_step: float = 0.6  # ... by this much, away from it (m)
+    wait_offset: float = 1.2  # waiting inside the stop point: stand this far beside it instead (m)
+    wait_clearance: float = 0.15  # the spot beside it must be this clear of walls, over the radius (m)
+    wait_heading_samples: int = 5  # path samples either side of the stop point that give the path's direction
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    """Where the gate lets the robot go this tick."""
+
+    stop_index: int | None  # the path sample the robot may not pass; None: no limit
+    retreat: np.ndarray | None = None  # a point to back off to (making room at a mouth), overriding the target
+
+
+class CorridorGate:
+    """Bookings, the stop point, the mouth queue and the holding point of one robot."""
+
+    def __init__(self, robot: int, corridors: tuple[Corridor, ...], radius: float,
+                 clearance: ClearanceGrid | None, *, corridor_params: CorridorParams | None = None,
+                 params: GateParams | None = None) -> None:
+        self.robot = robot
+        self.radius = radius
+        self.params = params or GateParams()
+        self.client = CorridorClient(robot, corridors, corridor_params)
+        self.corridors = corridors
+        self.by_id = {c.id: c for c in corridors}
+        self.clearance = clearance
+        self._wait_index: int | None = None  # path sample where the robot started waiting for a corridor
+        self._synced: tuple | None = None  # (t, path_id, progress, xy) of the last sync without replies
+        self._last: ClientOutput | None = None
+
+    # ------------------------------------------------------------------ bookings
+    def sync(self, t: float, tracker: PathTracker, xy: tuple[float, float],
+             replies: list[ReservationReply] | tuple = ()) -> ClientOutput:
+        """Advance the bookings for the tracker's path and position (and the replies received), the requests to
+        send and the stop point. Called again after the path changes within a tick; a call that would see the
+        very same path, progress, position and time, with no replies, changes nothing and is skipped."""
+        key = (t, tracker.path_id, tracker.progress, xy)
+        if not replies and self._last is not None and key == self._synced:
+            return ClientOutput(stop_index=self._last.stop_index)
+        out = self.client.update(t, tracker.path, tracker.path_id, tracker.progress, xy, list(replies))
+        self._synced, self._last = key, out
+        return out
+
+    def release_all(self, t: float) -> list[ReservationRequest]:
+        """Release every booking (arrived)."""
+        return self.client.release_all(t)
+
+    def blocked_polygons(self) -> tuple:
+        """Corridors reserved the other way (Case 3): temporary obstacles of the goal field."""
+        return tuple(self.by_id[c].polygon for c in self.client.blocked())
+
+    def blocks_now(self) -> bool:
+        """True while some corridor is a temporary obstacle."""
+        return bool(self.client.blocked())
+
+    def wait(self, t: float) -> float | None:
+        """How long until the last Case 3 obstacle lapses (s); None when there is none."""
+        if not self.client.blocked_until:
+            return None
+        return max(0.0, max(self.client.blocked_until.values()) - t)
+
+    def allowed(self, xy: np.ndarray) -> bool:
+        """False for a point inside a corridor the robot holds no lease of (a detour must not slip into one)."""
+        for c in self.corridors:
+            if c.contains(float(xy[0]), float(xy[1])) and not self.client.holds(c.id):
+                return False
+        return True
+
+    # ------------------------------------------------------------------ the mouth queue
+    def queue(self, pose: np.ndarray, nb: Neighbours, tracker: PathTracker, stop_index: int | None) -> GateDecision:
+        """One robot at a time near a corridor's mouth (see the module docstring). Robots coming out of the
+        corridor are in the zone too, so the crowd waiting to go in leaves them a lane."""
+        p = self.params
+        path = tracker.path
+        nxt = [cr for cr in self.client.crossings(path, tracker.path_id) if cr.entry_index > tracker.progress
+               and not self.by_id[cr.corridor].contains(float(pose[0]), float(pose[1]))]
+        if not nxt or not len(nb):
+            return GateDecision(stop_index)
+        zone = p.queue_radius
+        entry = nxt[0].entry_index
+        e = np.array([path.x[entry], path.y[entry]])
+        d_me = float(np.hypot(*(pose[:2] - e)))
+        if d_me > zone + p.queue_lookout:
+            return GateDecision(stop_index)
+        d = np.hypot(nb.p[:, 0] - e[0], nb.p[:, 1] - e[1])
+        moving = nb.status == DRIVING
+        # a strict order (distance to the entry, then id) so that exactly one robot in the zone drives
+        ahead = moving & (d < zone) & ((d < d_me) | ((d == d_me) & (nb.ids < self.robot)))
+        if not np.any(ahead):
+            return GateDecision(stop_index)
+        retreat = None
+        if d_me >= zone:
+            hold = tracker.index_at_arc_length(path.s[entry] - zone)
+        else:
+            hold = tracker.progress
+            gap = np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1]) - nb.r - self.radius
+            close = ahead & (gap < p.retreat_gap)
+            if np.any(close):
+                j = int(np.flatnonzero(close)[np.argmin(gap[close])])
+                away = pose[:2] - nb.p[j]
+                cand = pose[:2] + p.retreat_step * away / max(float(np.hypot(*away)), 1e-9)
+                retreat = cand if self.allowed(cand) else None
+        return GateDecision(hold if stop_index is None else min(stop_index, hold), retreat)
+
+    # ------------------------------------------------------------------ waiting for a corridor
+    def hold(self, waiting: bool, stop_index: int | None, tracker: PathTracker) -> tuple[int | None, np.ndarray | None]:
+        """Where a robot whose every route is blocked waits: it holds where the denial found it (some metres
+        out), not at the mouth, so waiting robots spread along their approaches instead of crowding the lane the
+        other direction comes out of; one already closer than the stop point goes to a spot beside it, clear of
+        the entry. (stop index, spot): the spot when it must go there, else the stop index to hold at."""
+        if not (waiting and stop_index is not None):
+            self._wait_index = None
+            return stop_index, None
+        if self._wait_index is None:
+            self._wait_index = tracker.progress
+        if self._wait_index > stop_index:
+            return stop_index, self._waiting_spot(stop_index, tracker)
+        return min(stop_index, self._wait_index), None
+
+    def _waiting_spot(self, stop_index: int, tracker: PathTracker) -> np.ndarray:
+        """Beside the path's stop point, clear of the entry, right side first."""
+        p = self.params
+        path = tracker.path
+        k = int(np.clip(stop_index, 0, path.x.size - 1))
+        here = np.array([path.x[k], path.y[k]])
+        w = p.wait_heading_samples
+        j = min(path.x.size - 1, k + w)
+        d = np.array([path.x[j] - path.x[max(0, k - w)], path.y[j] - path.y[max(0, k - w)]])
+        if np.hypot(*d) < 1e-9:
+            return here
+        d /= np.hypot(*d)
+        for side in (np.array([d[1], -d[0]]), np.array([-d[1], d[0]])):
+            q = here + p.wait_offset * side
+            if self.clearance is None or float(self.clearance.lookup(q[0], q[1])) >= self.radius + p.wait_clearance:
+                return q
+        return here

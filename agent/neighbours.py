@@ -1,0 +1,83 @@
+"""What a robot knows of the others: the newest beacon of each, and the neighbours it heard recently nearby as
+typed arrays (position, velocity, radius, id, status, speed, age of the beacon).
+
+Every part of the agent core that reasons about neighbours (the cell, the congestion metric, the mouth queue,
+the deadlock resolver) takes a :class:`Neighbours`; the arrays line up row by row.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from voronav.world.messages import ARRIVED, DRIVING, STOPPED, Beacon
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """The neighbours a robot takes into account this tick, one row each."""
+
+    p: np.ndarray  # (k, 2) positions in their beacons
+    v: np.ndarray  # (k, 2) velocities, world frame
+    r: np.ndarray  # (k,) radii
+    ids: np.ndarray  # (k,) robot ids, int64
+    status: np.ndarray  # (k,) RobotStatus values, int64
+    speed: np.ndarray  # (k,) |v| when the beacon was sent
+    age: np.ndarray  # (k,) s since the beacon was sent
+
+    @staticmethod
+    def empty() -> Neighbours:
+        return Neighbours(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64),
+                          np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+
+    @staticmethod
+    def moving(p, v, r) -> Neighbours:
+        """Neighbours known only by position, velocity and radius (driving, fresh beacons; ids 0..k-1): for the
+        pure cores' tests and callers that need no more."""
+        p, v, r = np.asarray(p, float).reshape(-1, 2), np.asarray(v, float).reshape(-1, 2), np.asarray(r, float)
+        k = p.shape[0]
+        return Neighbours(p, v, r, np.arange(k, dtype=np.int64), np.full(k, int(DRIVING), np.int64),
+                          np.hypot(v[:, 0], v[:, 1]), np.zeros(k))
+
+    def __len__(self) -> int:
+        return int(self.p.shape[0])
+
+    def parked(self) -> np.ndarray:
+        """Mask of the neighbours that will not move again: arrived, or stopped for good."""
+        return np.isin(self.status, (ARRIVED, STOPPED)) if len(self) else np.zeros(0, bool)
+
+
+class NeighbourMemory:
+    """The newest beacon of every other robot heard; :meth:`around` the ones that count now."""
+
+    def __init__(self, me: int, *, timeout: float, sensing_radius: float) -> None:
+        self.me = me
+        self.timeout = timeout  # forget a robot not heard from for this long (s)
+        self.sensing_radius = sensing_radius
+        self.beacons: dict[int, Beacon] = {}
+
+    def hear(self, beacons) -> None:
+        """Keep the newest beacon of each sender (a delayed older one never replaces a newer)."""
+        for b in beacons:
+            if b.robot != self.me:
+                old = self.beacons.get(b.robot)
+                if old is None or b.t >= old.t:
+                    self.beacons[b.robot] = b
+
+    def around(self, t: float, xy) -> Neighbours:
+        """Robots heard within ``timeout`` whose beacon places them within the sensing radius, by id."""
+        rows = []
+        for rid, b in sorted(self.beacons.items()):
+            if t - b.t > self.timeout:
+                continue
+            if math.hypot(b.x - xy[0], b.y - xy[1]) > self.sensing_radius:
+                continue
+            rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t, rid,
+                         b.status, abs(b.v)))
+        if not rows:
+            return Neighbours.empty()
+        a = np.asarray(rows, dtype=np.float64)
+        return Neighbours(a[:, 0:2], a[:, 2:4], a[:, 4], a[:, 6].astype(np.int64), a[:, 7].astype(np.int64),
+                          a[:, 8], a[:, 5])
