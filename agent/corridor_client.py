@@ -10,6 +10,7 @@ and retries. Until a booking is granted the robot may not pass a stop point ``st
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 import shapely
@@ -43,6 +44,7 @@ class CorridorParams:
     retry_after: float = 1.5  # resend an unanswered request (same id) after this many seconds
     block_margin: float = 1.0  # a denied corridor stays blocked until the holder's "until" plus this
     exit_clearance: float = 1.0  # keep a booking until this far out of the corridor, clear of its mouth (m)
+    error_block: float = 2.0  # an ERROR reply (e.g. the service unreachable) blocks the corridor this long (s)
 
 
 @dataclass(frozen=True)
@@ -55,12 +57,19 @@ class Crossing:
     exit_index: int
 
 
+class BookingState(StrEnum):
+    """A booking asked for and not answered yet, or granted (a lease)."""
+
+    PENDING = "pending"
+    GRANTED = "granted"
+
+
 @dataclass
 class _Booking:
     corridor: int
     direction: int
     request_id: str
-    state: str  # "pending" | "granted"
+    state: BookingState
     sent_at: float
     op: str
     start: float
@@ -160,7 +169,7 @@ class CorridorClient:
             t_exit = max(t_entry, float(path.t[cr.exit_index] - path.t[progress]))
             end = t + t_exit * p.slack + p.margin
             b = self.bookings.get(cr.corridor)
-            if b is not None and b.state == "granted" and not b.entered and b.end < t:
+            if b is not None and b.state == BookingState.GRANTED and not b.entered and b.end < t:
                 del self.bookings[cr.corridor]  # the lease lapsed before we got there: book again
                 b = None
             if b is not None and b.direction != cr.direction:
@@ -170,16 +179,16 @@ class CorridorClient:
             if b is None:
                 if to_entry <= p.reserve_distance and cr.corridor not in self.blocked_until:
                     req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry, end)
-                    self.bookings[cr.corridor] = _Booking(cr.corridor, cr.direction, req.request_id, "pending", t,
-                                                          BOOK, req.start, req.end)
+                    self.bookings[cr.corridor] = _Booking(cr.corridor, cr.direction, req.request_id,
+                                                          BookingState.PENDING, t, BOOK, req.start, req.end)
                     out.requests.append(req)
-            elif b.state == "pending" and t - b.sent_at >= p.retry_after:
+            elif b.state == BookingState.PENDING and t - b.sent_at >= p.retry_after:
                 # the same id again: the service answers a repeated id with its first answer
                 out.requests.append(self._request(t, b.op, b.corridor, b.direction, b.start, b.end, b.request_id))
                 b.sent_at = t
-            elif b.state == "granted" and b.end - t <= p.renew_before and t - b.sent_at >= p.retry_after:
+            elif b.state == BookingState.GRANTED and b.end - t <= p.renew_before and t - b.sent_at >= p.retry_after:
                 req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(end, t + p.margin))
-                b.state, b.request_id, b.sent_at, b.op, b.end = "pending", req.request_id, t, EXTEND, req.end
+                b.state, b.request_id, b.sent_at, b.op, b.end = BookingState.PENDING, req.request_id, t, EXTEND, req.end
                 b.entered = b.entered or self.corridors[b.corridor].contains(*xy)
                 out.requests.append(req)
             if out.stop_index is None and not self.holds(cr.corridor):
@@ -204,23 +213,23 @@ class CorridorClient:
         if b is None or rep.request_id != b.request_id:
             return  # a stale answer (a released booking, a resent request already answered)
         if rep.status == GRANTED:
-            b.state, b.start, b.end, b.granted_end = "granted", rep.start, rep.end, rep.end
+            b.state, b.start, b.end, b.granted_end = BookingState.GRANTED, rep.start, rep.end, rep.end
             self.grants += 1
         elif b.op == EXTEND and b.granted_end is not None:
             # an extension refused: the old lease stands (the service keeps it); a robot already inside goes
             # on, one still outside gives it up at the lease's end; try again after a while
             self.denials += 1
-            b.state, b.end, b.sent_at = "granted", b.granted_end, t
+            b.state, b.end, b.sent_at = BookingState.GRANTED, b.granted_end, t
         elif b.entered or self.corridors[rep.corridor].contains(*self._xy):
             # already inside (its lease lapsed on the way): a robot in a corridor goes on through it
             self.denials += 1
-            b.state, b.sent_at = "granted", t
+            b.state, b.sent_at = BookingState.GRANTED, t
             b.entered = True
             b.granted_end = b.granted_end if b.granted_end is not None else t
         elif rep.status in (DENIED, ERROR):
             # Case 3: the corridor is an obstacle until the holder's booking ends; replan around it
             self.denials += 1
-            until = rep.until if rep.status == DENIED else t + 2.0
+            until = rep.until if rep.status == DENIED else t + self.params.error_block
             self.blocked_until[rep.corridor] = max(until, t) + self.params.block_margin
             del self.bookings[rep.corridor]
             out.blocked_changed = True

@@ -152,14 +152,6 @@ class Lattice:
         a, b = self.fwd_indptr[s], self.fwd_indptr[s + 1]
         return self.fwd_indices[a:b], self.fwd_cost[a:b], self.fwd_prim[a:b]
 
-    def edge_primitive(self, s: int, t: int) -> int:
-        """The cheapest primitive id taking state s to state t; PlanningError if there is no such edge."""
-        targets, costs, prims = self.successors(s)
-        hit = np.flatnonzero(targets == t)
-        if hit.size == 0:
-            raise PlanningError(f"no lattice edge from state {s} to {t}")
-        return int(prims[hit[np.argmin(costs[hit])]])
-
     @cached_property
     def reverse_graph(self) -> csr_matrix:
         """Reverse adjacency as a scipy CSR matrix (row = target state): Dijkstra on it gives cost-to-go."""

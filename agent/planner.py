@@ -59,39 +59,6 @@ class Path:
     def poses(self) -> np.ndarray:
         return np.stack([self.x, self.y, self.theta], axis=1)
 
-    def pose_at_time(self, t: float) -> np.ndarray:
-        """Interpolated (x, y, θ) at time t from the path's start (clamped to its ends)."""
-        i = int(np.clip(np.searchsorted(self.t, t), 1, max(1, self.t.size - 1)))
-        if self.t.size == 1:
-            return self.poses[0]
-        t0, t1 = self.t[i - 1], self.t[i]
-        w = 0.0 if t1 <= t0 else float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
-        dth = np.angle(np.exp(1j * (self.theta[i] - self.theta[i - 1])))
-        return np.array([self.x[i - 1] + w * (self.x[i] - self.x[i - 1]),
-                         self.y[i - 1] + w * (self.y[i] - self.y[i - 1]),
-                         self.theta[i - 1] + w * dth])
-
-    @staticmethod
-    def concatenate(parts: list[Path]) -> Path:
-        """Join paths end to start (each next part starting where the previous ended)."""
-        parts = [p for p in parts if p.x.size]
-        if not parts:
-            raise PlanningError("cannot join an empty list of paths")
-        xs, ys, ths, ss, ts, st = [parts[0].x], [parts[0].y], [parts[0].theta], [parts[0].s], [parts[0].t], \
-            [parts[0].states]
-        s_off, t_off = parts[0].length, parts[0].duration
-        for p in parts[1:]:
-            xs.append(p.x[1:])
-            ys.append(p.y[1:])
-            ths.append(p.theta[1:])
-            ss.append(p.s[1:] + s_off)
-            ts.append(p.t[1:] + t_off)
-            st.append(p.states[1:])
-            s_off += p.length
-            t_off += p.duration
-        return Path(np.concatenate(st), np.concatenate(xs), np.concatenate(ys), np.concatenate(ths),
-                    np.concatenate(ss), np.concatenate(ts))
-
 
 class Planner:
     """Cost-to-go queries and path extraction over one lattice; a small LRU cache of cost-to-go fields."""
@@ -228,8 +195,3 @@ class Planner:
     def path_through(self, s: int, successor: int, ctg: CostToGo) -> Path:
         """The path that takes the edge s -> successor and then the best path to the goal."""
         return self.path_from_states([int(s)] + self.state_sequence(successor, ctg))
-
-    def plan(self, start: tuple[float, float, float], goal_xy: tuple[float, float], blocked: tuple = ()) -> Path:
-        """Convenience: the best path from a continuous start pose to a goal position."""
-        s = self.lattice.nearest_state(*start)
-        return self.extract_path(s, self.cost_to_go(goal_xy, blocked))

@@ -6,6 +6,15 @@ import os
 
 import pytest
 
+E2E = os.path.join("tests", "e2e") + os.sep
+
+
+def pytest_collection_modifyitems(config, items):
+    """Everything under tests/e2e is an end-to-end test (real processes over Zenoh)."""
+    for item in items:
+        if E2E in str(item.fspath):
+            item.add_marker(pytest.mark.e2e)
+
 
 @pytest.fixture(scope="session", autouse=True)
 def _private_cache(tmp_path_factory):

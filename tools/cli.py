@@ -606,7 +606,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spacing", type=_csv_list(float, "--spacing"), default=[],
                    help="row spacings, m (default: the scenario's, 4 for env1/env2)")
     p.add_argument("--variants", type=_csv_list(str, "--variants"),
-                   default=["independent", "bvc", "bvc-lag", "congestion", "full", "orca"],
+                   default=[str(v) for v in Variant],
                    help="variants (default all)")
     p.add_argument("--delay", type=_csv_list(float, "--delay"), help="delays of both channels, ms")
     p.add_argument("--beacon-delay", type=_csv_list(float, "--beacon-delay"), help="beacon delays, ms")

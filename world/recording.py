@@ -56,7 +56,7 @@ from mcap.writer import Writer
 from voronav.world import scene
 from voronav.world.corridors import Corridor
 from voronav.world.fleet import Deliveries, FleetSim, state_arrays
-from voronav.world.messages import ReplyBatch, ReservationRequest, StepReply
+from voronav.world.messages import ReplyBatch, ReservationRequest, RobotStatus, StepReply
 from voronav.world.scenario import Scenario, scenario_to_dict
 from voronav.world.sim import Event, WorldState
 
@@ -70,7 +70,7 @@ SCENE_MAP, SCENE_ROBOTS, SCENE_PATHS, SCENE_BVC, SCENE_CORRIDORS = (
     "/scene/map", "/scene/robots", "/scene/paths", "/scene/bvc", "/scene/corridors")
 MSGPACK_TOPICS = (STATE, PATH, BEACONS, REQUESTS, REPLIES, SUMMARY)
 SCENE_TOPICS = (SCENE_MAP, SCENE_ROBOTS, SCENE_PATHS, SCENE_BVC, SCENE_CORRIDORS)
-STATUS_NAMES = {0: "driving", 1: "arrived", 2: "waiting"}
+STATUS_NAMES = {int(s): s.name.lower() for s in RobotStatus}  # driving, arrived, waiting, stopped
 
 ROBOT_STATE_SCHEMA, ROBOT_STEP_SCHEMA = "voronav.RobotState", "voronav.RobotStep"
 EVENT_SCHEMA = "voronav.Event"

@@ -61,25 +61,25 @@ TOML layout. Only ``[map]`` and ``[agents]`` are required; every other key is op
 
 Checks: unknown keys (with a close-match suggestion), types (integers are accepted for numbers, booleans are
 not), ranges, starts and goals inside the bounds with the robot disk clear of obstacles, no two start disks
-and no two goal disks overlapping. :func:`check_reachability` adds the planner's reachability test.
+and no two goal disks overlapping. ``voronav.agent.navigation.check_reachable`` adds the planner's reachability
+test.
 """
 
 from __future__ import annotations
 
 import copy
 import difflib
-import importlib
 import math
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 from shapely.geometry import Polygon
 
+from voronav.world import environments
 from voronav.world.errors import ScenarioError
 from voronav.world.geometry import WorldMap, polygon_from_coords
 from voronav.world.messages import Variant
@@ -410,32 +410,7 @@ def _check_agents(world: WorldMap, radius: float, agents: Sequence[AgentSpec], *
                     f"(2 x robot.radius)", source=source, key=f"{key_of(j)}.{which}")
 
 
-def check_reachability(scenario: Scenario, reachable: Callable[[AgentSpec], bool]) -> None:
-    """Raise ScenarioError naming every agent for which ``reachable(agent)`` is False (goal unreachable).
-
-    ``reachable`` is the planner's test (for example a lattice search from start to goal); the error's key is
-    the first such agent's ``agents[k].goal``.
-    """
-    bad = [(k, a) for k, a in enumerate(scenario.agents) if not reachable(a)]
-    if not bad:
-        return
-    k, first = bad[0]
-    names = ", ".join(str(a.id) for _, a in bad)
-    plural = "s" if len(bad) > 1 else ""
-    raise ScenarioError(
-        f"unreachable goal for agent{plural} {names}: agent {first.id} cannot reach goal "
-        f"{_fmt_xy(*first.goal[:2])} from start {_fmt_xy(*first.start[:2])}",
-        source=scenario.source, key=f"agents[{k}].goal")
-
-
 # ============================================================================================ parsing
-def _environments(source: str | None) -> ModuleType:
-    try:
-        return importlib.import_module("voronav.world.environments")
-    except ImportError as exc:
-        raise ScenarioError(f"built-in environments are unavailable ({exc})", source=source) from None
-
-
 def _resolve_file(raw: Any, key: str, base_dir: Path | None, source: str | None, what: str) -> Path:
     text = _string(raw, key, source)
     if not text:
@@ -512,7 +487,7 @@ def _parse_map(raw: Any, *, name: str, source: str, base_dir: Path | None) -> _M
     mode = _exactly_one(table, _MAP_MODE_KEYS, "map", source)
     if mode == "builtin":
         builtin = _string(table["builtin"], "map.builtin", source)
-        env = _environments(source)
+        env = environments
         known = tuple(env.BUILTIN_NAMES)
         if builtin not in known:
             raise ScenarioError(f"unknown built-in map {builtin!r}{_suggest(builtin, known)}; known: "
@@ -624,7 +599,7 @@ def _parse_agents(raw: Any, info: _MapInfo, *, source: str,
     if generator not in GENERATORS:
         raise ScenarioError(f"unknown generator {generator!r}{_suggest(generator, GENERATORS)}; known: "
                             f"{', '.join(GENERATORS)}", source=source, key="agents.generator")
-    env = _environments(source)
+    env = environments
     count = _integer(table.get("count", env.DEFAULT_AGENTS), "agents.count", source, minimum=1)
     spacing = _number(table.get("spacing", env.DEFAULT_SPACING), "agents.spacing", source)
     _check_rule(spacing, "positive", "agents.spacing", source)
@@ -721,7 +696,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str, base_dir: Path |
 
 
 def _builtin_data(name: str) -> dict[str, Any]:
-    defaults = getattr(_environments(BUILTIN_PREFIX + name), "BUILTIN_AGENT_DEFAULTS", {}).get(name, {})
+    defaults = getattr(environments, "BUILTIN_AGENT_DEFAULTS", {}).get(name, {})
     return {"name": name, "map": {"builtin": name}, "agents": {"generator": "rows", **defaults}}
 
 
@@ -739,7 +714,7 @@ def load_scenario(spec: str | Path, *, agents: int | None = None, spacing: float
         looks_builtin = text.startswith(BUILTIN_PREFIX) or (
             not text.endswith(".toml") and "/" not in text and "\\" not in text and not Path(text).is_file())
         if looks_builtin:
-            env = _environments(text)
+            env = environments
             known = tuple(env.BUILTIN_NAMES)
             if bare in known:
                 source = BUILTIN_PREFIX + bare

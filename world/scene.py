@@ -50,6 +50,7 @@ STATUS_COLORS: dict[str, Color] = {
     "arrived": _rgba(0.15, 0.80, 0.25),
     "collided": _rgba(0.90, 0.10, 0.10),
     "dead": _rgba(0.30, 0.30, 0.30),
+    "stopped": _rgba(0.30, 0.30, 0.30),  # a robot's process is gone: it stands where it stopped
 }
 UNKNOWN_STATUS_COLOR = _rgba(1.0, 0.0, 1.0)  # magenta: visibly wrong rather than crashing a recording
 

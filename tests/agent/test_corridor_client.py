@@ -75,3 +75,94 @@ def test_denial_blocks_the_corridor_until_the_holder_is_done():
     out = c.update(21.5, path, 1, k, (5.0, 9.0), [])
     assert out.blocked_changed and c.blocked() == ()
     assert [r.op for r in out.requests] == [BOOK]  # tries again once the holder is done
+
+
+# ------------------------------------------------------------------------------------------- against the table
+from hypothesis import event, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.stateful import RuleBasedStateMachine, invariant, rule  # noqa: E402
+
+from voronav.reservation.table import ReservationTable  # noqa: E402
+from voronav.world.messages import ERROR, ReservationRequest  # noqa: E402
+
+
+class ClientAgainstTable(RuleBasedStateMachine):
+    """One robot drives down through the corridor with its client, over a lossy link to a real reservation
+    table that another robot books too. Whatever the losses, delays and the other robot do, the client's view
+    of its grants agrees with the table, and the robot enters only on a grant."""
+
+    ME, OTHER = 7, 9
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.path = _down_path()
+        self.client = CorridorClient(self.ME, CORRIDORS)
+        self.table = ReservationTable([c.id for c in CORRIDORS])
+        self.corridor = CORRIDORS[0]
+        self.t = 0.0
+        self.k = 0
+        self.inbox: list[ReservationReply] = []  # replies on their way to the robot
+        self.stop_index: int | None = None
+        self.other_seq = 0
+
+    def _xy(self):
+        return (float(self.path.x[self.k]), float(self.path.y[self.k]))
+
+    @rule(dt=st.sampled_from([0.1, 0.5, 2.0]), lose=st.booleans(), late=st.booleans(),
+          speed=st.sampled_from([0.0, 0.5, 1.0]))
+    def tick(self, dt, lose, late, speed):
+        """Time passes; the client runs on what arrived; its requests reach the table unless lost; the robot
+        drives as far as the stop point lets it, never faster than the path's v_max (1 m/s)."""
+        self.t = round(self.t + dt, 6)
+        replies, self.inbox = (self.inbox, []) if not late else ([], self.inbox)
+        out = self.client.update(self.t, self.path, 1, self.k, self._xy(), replies)
+        for req in out.requests:
+            assert req.robot == self.ME and req.start <= req.end and req.corridor == self.corridor.id
+            assert req.direction in (FORWARD, BACKWARD)
+            if not lose:
+                self.inbox.append(self.table.handle(req, self.t))
+        self.stop_index = out.stop_index
+        was_inside = self.corridor.contains(*self._xy())
+        held_before = self.client.holds(self.corridor.id)
+        steps = int(round(speed * dt / 0.05))
+        limit = self.path.x.size - 1 if self.stop_index is None else max(self.k, self.stop_index)
+        self.k = min(self.k + steps, limit, self.path.x.size - 1)
+        if self.corridor.contains(*self._xy()) and not was_inside:
+            event("the robot entered the corridor")
+            assert held_before, "entered the corridor without a grant"
+            b = self.table.booking(self.corridor.id, self.ME)
+            assert b is not None and b.direction == BACKWARD and b.start <= self.t + dt
+
+    @rule(direction=st.sampled_from([FORWARD, BACKWARD]), ahead=st.sampled_from([0.0, 3.0]),
+          length=st.sampled_from([1.0, 10.0]))
+    def other_books(self, direction, ahead, length):
+        self.other_seq += 1
+        req = ReservationRequest(self.OTHER, self.other_seq, self.t, f"o-{self.other_seq}", BOOK, self.corridor.id,
+                                 direction, self.t + ahead, self.t + ahead + length)
+        self.table.handle(req, self.t)
+
+    @rule()
+    def service_error(self):
+        """The service could not be reached: every pending request of the robot is answered ERROR."""
+        for b in list(self.client.bookings.values()):
+            self.inbox.append(ReservationReply(self.ME, self.t, b.request_id, ERROR, b.corridor, b.direction,
+                                               b.start, b.end, reason="reservation service unavailable"))
+
+    @invariant()
+    def grants_agree_with_the_table(self):
+        self.table.check_invariant()
+        for cid, b in self.client.bookings.items():
+            if self.client.holds(cid) and not b.entered:
+                held = self.table.booking(cid, self.ME)
+                assert held is not None and held.direction == b.direction and held.end >= self.t, \
+                    f"the client holds corridor {cid} until {b.granted_end}, the table has {held}"
+
+    @invariant()
+    def no_stop_point_inside_or_with_a_grant(self):
+        inside = self.corridor.contains(*self._xy())
+        if self.stop_index is not None and self.stop_index > self.k:
+            assert not inside
+
+
+TestClientAgainstTable = ClientAgainstTable.TestCase
+TestClientAgainstTable.settings = settings(max_examples=200, stateful_step_count=40, deadline=None)

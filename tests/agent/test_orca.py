@@ -183,6 +183,7 @@ def env1_ten():
     return {v: run_inprocess(load_scenario("env1", agents=10, variant=v)) for v in ("orca", "independent")}
 
 
+@pytest.mark.slow
 def test_env1_orca_run_ends_moves_every_robot_and_collides_less_than_independent(env1_ten):
     orca, ind = env1_ten["orca"], env1_ten["independent"]
     m = orca.metrics

@@ -83,6 +83,7 @@ TABLE_ROWS = [("env1", 4.0, n) for n in (5, 10, 20, 30)] + [("env1", 2.0, n) for
     [("env2", 4.0, n) for n in (5, 10, 20)] + [("env2", 2.0, n) for n in (20, 40)]
 
 
+@pytest.mark.slow
 def test_builtin_environments_are_calibrated_to_the_papers_path_lengths(env1_lattice, env2_lattice):
     # the paper's "AD* Planner" column: independent paths average 37-41 m on every row of Table I
     lattices = {"env1": env1_lattice, "env2": env2_lattice}

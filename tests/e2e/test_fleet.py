@@ -243,7 +243,9 @@ def test_a_run_that_could_not_be_made_leaves_only_its_logs(tmp_path):
     sc = load_scenario(str(REPO / "tests" / "data" / "e2e_room.toml"))
     mcap = tmp_path / "never.mcap"
     # the world gives up at once: no agent can be live 10 ms after it starts
-    fr = run_fleet(sc, FleetOptions(mcap=mcap, extra_world_args=["--start-timeout", "0.01"]), log=lambda m: None)
+    # (the agents give up on the world after 5 s)
+    fr = run_fleet(sc, FleetOptions(mcap=mcap, start_timeout=5.0, extra_world_args=["--start-timeout", "0.01"]),
+                   log=lambda m: None)
     assert fr.summary.ok is False and "never became live" in fr.summary.error
     assert not mcap.exists() and fr.summary.mcap is None
     logs = Path(fr.summary.logs)

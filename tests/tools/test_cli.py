@@ -43,6 +43,7 @@ def test_scenario_check_and_bench_json(capsys):
     assert doc["ara_matches_cost_to_go"] is True
 
 
+@pytest.mark.slow
 def test_run_inprocess_json_mcap_and_picture(tmp_path, capsys):
     mcap = tmp_path / "run.mcap"
     assert main(["run", "env1", "--agents", "4", "--inprocess", "--json", "--quiet", "-o", str(mcap)]) == 0
@@ -75,6 +76,7 @@ def test_report_of_a_file_that_is_not_a_run(tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing.mcap")]) == 2
 
 
+@pytest.mark.slow
 def test_table_rows_json(capsys):
     assert main(["table", "--inprocess", "--rows", "env2:4:5", "--jobs", "1", "--json"]) == 0
     out = capsys.readouterr().out.strip().splitlines()

@@ -16,6 +16,7 @@ def env1_five_full():
     return run_inprocess(load_scenario("env1", agents=5, spacing=4.0), variant="full")
 
 
+@pytest.mark.slow
 def test_full_method_reaches_every_goal_without_contact(env1_five_full):
     m = env1_five_full.metrics
     assert m.success_rate == 1.0 and m.collided == 0 and m.deadlocked == 0
@@ -31,6 +32,7 @@ def test_independent_baseline_collides_like_the_papers():
     assert m.path_length == pytest.approx(38.3, abs=1.5)
 
 
+@pytest.mark.slow
 def test_seeded_run_twice_gives_identical_trajectories():
     sc = load_scenario("env1", agents=4, spacing=4.0, seed=3)
     lossy = scenario_from_dict({"map": {"builtin": "env1"}, "agents": {"generator": "rows", "count": 4},

@@ -31,6 +31,7 @@ def sweep(tmp_path_factory):
     return out, rows, made
 
 
+@pytest.mark.slow
 def test_one_row_per_run_with_every_column(sweep):
     out, rows, made = sweep
     assert made == 8 and len(rows) == 8
@@ -169,6 +170,7 @@ def test_a_csv_that_is_not_a_sweep(tmp_path):
         read_rows(bad)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["bvc", "bvc-lag"])
 def test_with_every_beacon_lost_bvc_sees_no_one_and_collides(tmp_path, variant):
     sc = load_scenario("env1", agents=10, variant=variant)

@@ -1,6 +1,8 @@
-import math
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from voronav.world.keys import KeyExprError, Keys, cell_of, cells_in_disk, check_run_id
 
@@ -26,14 +28,28 @@ def test_robot_of_a_key_without_one():
         Keys("r").robot_of("voronav/r/world/progress")
 
 
-def test_cells_in_disk_are_exactly_those_the_disk_touches():
-    size, r = 5.0, 6.0
-    for (x, y) in [(0.1, 0.1), (12.3, 7.7), (-3.0, 22.0)]:
-        got = cells_in_disk(x, y, r, size)
-        assert cell_of(x, y, size) in got
-        for cx in range(-6, 8):
-            for cy in range(-3, 10):
-                # brute force: sample the cell's square densely
-                near = min(math.hypot(min(max(x, cx * size), (cx + 1) * size) - x,
-                                      min(max(y, cy * size), (cy + 1) * size) - y), 1e9)
-                assert ((cx, cy) in got) == (near <= r)
+@settings(max_examples=200, deadline=None)
+@given(x=st.floats(-30, 30), y=st.floats(-30, 30), r=st.floats(0.1, 15), size=st.sampled_from([2.0, 5.0, 12.0]))
+def test_cells_in_disk_are_exactly_those_the_disk_touches(x, y, r, size):
+    """Brute force, independent of the formula: a grid of points over each cell near the disk (cells are
+    half-open, [c·size, (c+1)·size), as ``cell_of`` assigns points; 2 cm apart at most); a cell with a point
+    inside the disk must be listed, and a listed cell must have a point within a grid step of the disk."""
+    got = cells_in_disk(x, y, r, size)
+    assert cell_of(x, y, size) in got
+    n = int(np.ceil(size / 0.02)) + 1
+    lo_x, hi_x = int(np.floor((x - r) / size)) - 1, int(np.floor((x + r) / size)) + 1
+    lo_y, hi_y = int(np.floor((y - r) / size)) - 1, int(np.floor((y + r) / size)) + 1
+    step = size / n
+    for cx in range(lo_x, hi_x + 1):
+        xs = np.linspace(cx * size, (cx + 1) * size, n, endpoint=False)
+        for cy in range(lo_y, hi_y + 1):
+            ys = np.linspace(cy * size, (cy + 1) * size, n, endpoint=False)
+            # the nearest grid point of this cell to the centre: per axis, the clipped coordinate, rounded
+            px = xs[np.argmin(np.abs(xs - x))]
+            py = ys[np.argmin(np.abs(ys - y))]
+            near = float(np.hypot(px - x, py - y))
+            if near <= r:
+                assert (cx, cy) in got, (cx, cy)
+            if (cx, cy) in got:
+                assert near <= r + step * 1.5, (cx, cy, near, r)
+    assert all(lo_x <= cx <= hi_x and lo_y <= cy <= hi_y for cx, cy in got)

@@ -111,3 +111,68 @@ def test_an_agent_decodes_only_the_beacons_addressed_to_it():
     for junk in (b"", encode(BEACON), msgpack.packb([PROTOCOL_VERSION, "cell", 1, 0.0, 0, 0, [[1]], []])):
         with pytest.raises(MessageError):
             decode_cell_batch_for(junk, 1)
+
+
+# ------------------------------------------------------------------------------------------- any message
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from voronav.world.messages import _FIELD_TYPES, RunInfo, RunMode, RunSummary  # noqa: E402
+
+
+def _field_strategy(typ: str):
+    """Values of a message field type as the codec declares it (finite floats: the codec refuses others)."""
+    if typ.endswith(" | None"):
+        return st.none() | _field_strategy(typ[: -len(" | None")])
+    if typ == "float":
+        return st.floats(allow_nan=False, allow_infinity=False)
+    if typ == "int":
+        return st.integers(-(2**63), 2**64 - 1)  # what msgpack can carry
+    if typ == "str":
+        return st.text(max_size=20)
+    if typ.startswith("list["):
+        return st.lists(_field_strategy(typ[5:-1]), max_size=4)
+    return _message_strategy(next(cls for cls in MESSAGE_TYPES if cls.__name__ == typ))
+
+
+def _message_strategy(cls):
+    return st.builds(cls, *[st.deferred(lambda t=t: _field_strategy(t)) for _, t in _FIELD_TYPES[cls]])
+
+
+@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.TAG)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_any_message_round_trips(cls, data):
+    msg = data.draw(_message_strategy(cls))
+    assert decode(encode(msg), cls) == msg
+
+
+@settings(max_examples=60, deadline=None)
+@given(run=st.from_regex(r"[a-z0-9][a-z0-9-]{0,20}", fullmatch=True), cell=st.floats(0.5, 50), radius=st.floats(1, 30),
+       mode=st.sampled_from(list(RunMode)), telemetry=st.booleans(), every=st.integers(1, 50))
+def test_run_info_round_trips_through_json(run, cell, radius, mode, telemetry, every):
+    import json
+
+    info = RunInfo(run, {"name": "x"}, mode, cell, radius, telemetry, every)
+    assert RunInfo.from_dict(json.loads(info.to_json())) == info
+
+
+@pytest.mark.parametrize("bad, match", [
+    ([], "expected a JSON object"), ({}, "missing 'mode'"),
+    ({"mode": "fast", "run": "r"}, "mode: 'fast' is not one of lockstep, realtime"),
+    ({"mode": "lockstep", "run": "r", "scenario": {}, "cell_size": "big"}, r"cell_size: expected int or float"),
+])
+def test_a_bad_run_info_is_named(bad, match):
+    with pytest.raises(MessageError, match=match):
+        RunInfo.from_dict(bad)
+
+
+@settings(max_examples=60, deadline=None)
+@given(ok=st.booleans(), arrived=st.integers(0, 100), sr=st.floats(0, 1), extra=st.dictionaries(
+    st.sampled_from(["malformed", "world_cpu_s", "service_failures"]), st.integers(0, 10)))
+def test_run_summary_round_trips_through_its_dict(ok, arrived, sr, extra):
+    s = RunSummary(ok=ok, variant="full", mode="lockstep", runner="processes", run="r-1", end_reason="time limit",
+                   metrics={"arrived": arrived, "success_rate": sr}, extra=extra)
+    assert RunSummary.from_dict(s.to_dict()) == s
+    with pytest.raises(MessageError, match="run summary: missing 'ok'"):
+        RunSummary.from_dict({"arrived": 3})

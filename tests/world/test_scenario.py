@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import math
-import sys
 import types
 from pathlib import Path
 
 import pytest
 from shapely.geometry import box
 
+from voronav.world import environments
+from voronav.world import scenario as scenario_module
 from voronav.world.errors import MapFormatError, ScenarioError
 from voronav.world.geometry import WorldMap
 from voronav.world.scenario import (
@@ -22,7 +22,6 @@ from voronav.world.scenario import (
     PlannerSpec,
     RobotSpec,
     Scenario,
-    check_reachability,
     load_scenario,
     scenario_from_dict,
     scenario_to_dict,
@@ -68,7 +67,7 @@ class FakeEnvironments:
 @pytest.fixture
 def fake_env(monkeypatch: pytest.MonkeyPatch) -> FakeEnvironments:
     fake = FakeEnvironments()
-    monkeypatch.setitem(sys.modules, "voronav.world.environments", fake.module())
+    monkeypatch.setattr(scenario_module, "environments", fake.module())
     return fake
 
 
@@ -400,17 +399,6 @@ def test_scenario_validates(kw: dict, key: str) -> None:
     assert "direct" in str(info.value)
 
 
-# ------------------------------------------------------------------------------------------- reachability
-def test_check_reachability() -> None:
-    s = load_scenario(INLINE)
-    check_reachability(s, lambda agent: True)
-    with pytest.raises(ScenarioError) as info:
-        check_reachability(s, lambda agent: agent.id not in (2, 3))
-    message = str(info.value)
-    assert "inline.toml" in message and "[agents[2].goal]" in message
-    assert "unreachable goal for agents 2, 3" in message
-
-
 # ------------------------------------------------------------------------------------------- overrides
 def test_overrides_variant_and_seed() -> None:
     s = load_scenario(INLINE, variant="congestion", seed=11)
@@ -486,7 +474,7 @@ def test_builtin_from_toml(tmp_path: Path, fake_env: FakeEnvironments) -> None:
 
 @pytest.mark.parametrize("name", ["env1", "env2"])
 def test_builtin_with_real_environments(name: str) -> None:
-    env = importlib.import_module("voronav.world.environments")
+    env = environments
     s = load_scenario(name)
     assert s.source == f"builtin:{name}"
     assert s.world == env.builtin_map(name)
@@ -530,3 +518,61 @@ def test_scenario_from_dict_relative_paths_use_base_dir() -> None:
     assert s.seed == 5 and s.planner.variant == "bvc"
     assert data["agents"] == {"scen": "small.scen", "count": 1}  # the overrides do not mutate the input
     assert "seed" not in data and "planner" not in data
+
+
+# ------------------------------------------------------------------------------------------- any scenario file
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@st.composite
+def scenario_files(draw):
+    """TOML text of a valid scenario: a map with a few boxes, the robot, the planner, the channel, agents in a
+    row along the bottom that go to the top (each start and goal clear of every box and of each other)."""
+    width = draw(st.floats(8.0, 30.0))
+    height = draw(st.floats(8.0, 30.0))
+    radius = draw(st.sampled_from([0.2, 0.25, 0.3]))
+    boxes = []
+    for _ in range(draw(st.integers(0, 3))):
+        x0 = draw(st.floats(1.0, width - 3.0))
+        y0 = draw(st.floats(2.5, height - 4.5))
+        boxes.append((x0, y0, x0 + draw(st.floats(0.5, 2.0)), y0 + draw(st.floats(0.5, 2.0))))
+    n = draw(st.integers(1, max(1, int((width - 2) // 1.0))))
+    agents = [((1.0 + k * 1.0, 1.0, 0.0), (1.0 + k * 1.0, height - 1.0, 0.0)) for k in range(n)]
+    seed = draw(st.integers(0, 2**31))
+    variant = draw(st.sampled_from(VARIANTS))
+    delay, loss = draw(st.floats(0, 1000)), draw(st.floats(0, 1))
+    dt = draw(st.sampled_from([0.05, 0.1, 0.2]))
+    obstacles = ", ".join(f"[[{a}, {b}], [{c}, {b}], [{c}, {d}], [{a}, {d}]]" for a, b, c, d in boxes)
+    agent_list = ", ".join(f"{{start = [{s[0]}, {s[1]}, {s[2]}], goal = [{g[0]}, {g[1]}, {g[2]}]}}" for s, g in agents)
+    text = f"""name = "generated"
+seed = {seed}
+dt = {dt}
+[map]
+bounds = [0.0, 0.0, {width}, {height}]
+obstacles = [{obstacles}]
+[robot]
+radius = {radius}
+[planner]
+variant = "{variant}"
+[channel.beacons]
+delay_ms = {delay}
+loss = {loss}
+[agents]
+list = [{agent_list}]
+"""
+    return text, dict(seed=seed, dt=dt, radius=radius, variant=variant, delay=delay, loss=loss, n=n, boxes=len(boxes))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(case=scenario_files())
+def test_any_scenario_file_round_trips(tmp_path: Path, case) -> None:
+    text, want = case
+    path = tmp_path / "generated.toml"
+    path.write_text(text)
+    s = load_scenario(path)
+    assert (s.seed, s.dt, s.robot.radius, s.planner.variant, len(s.agents), len(s.world.obstacles)) == (
+        want["seed"], want["dt"], want["radius"], want["variant"], want["n"], want["boxes"])
+    assert s.channel.beacons.delay_ms == want["delay"] and s.channel.beacons.loss == want["loss"]
+    d = scenario_to_dict(s)
+    assert scenario_from_dict(json.loads(json.dumps(d)), source=s.source) == s

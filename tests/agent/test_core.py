@@ -1,0 +1,342 @@
+"""The agent core's parts and its coordinator on small hand-made situations."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from voronav.agent.bvc import buffered_voronoi_cell
+from voronav.agent.core import AgentConfig, Observation, Telemetry, build_agent_core
+from voronav.agent.corridor_client import path_crossings
+from voronav.agent.deadlock import DeadlockParams, DeadlockResolver
+from voronav.agent.gate import CorridorGate, GateParams
+from voronav.agent.neighbours import NeighbourMemory, Neighbours
+from voronav.agent.planner import Path as LatticePath
+from voronav.agent.tracker import PathTracker, TrackerParams
+from voronav.agent.variant import VariantFlags
+from voronav.world.corridors import scenario_corridors
+from voronav.world.messages import (
+    ARRIVED,
+    BOOK,
+    DENIED,
+    DRIVING,
+    ERROR,
+    GRANTED,
+    STOPPED,
+    WAITING,
+    Beacon,
+    ReservationReply,
+    RobotState,
+    Variant,
+)
+from voronav.world.scenario import load_scenario
+
+TWO = Path(__file__).resolve().parents[1] / "data" / "two_corridors.toml"
+
+
+def _beacon(rid, x, y, theta=0.0, v=0.0, t=0.0, status=DRIVING, radius=0.3):
+    return Beacon(rid, 1, t, x, y, theta, v, 0.0, radius, status)
+
+
+def _line_path(x0, y0, x1, y1, step=0.05) -> LatticePath:
+    n = int(round(math.hypot(x1 - x0, y1 - y0) / step)) + 1
+    x, y = np.linspace(x0, x1, n), np.linspace(y0, y1, n)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    return LatticePath(np.array([0]), x, y, np.full(n, math.atan2(y1 - y0, x1 - x0)), s, s.copy())
+
+
+# ------------------------------------------------------------------------------------------- variant flags
+@pytest.mark.parametrize("name, bvc, lag, congestion, corridors, orca", [
+    ("independent", False, False, False, False, False),
+    ("bvc", True, False, False, False, False),
+    ("bvc-lag", True, True, False, False, False),
+    ("congestion", True, True, True, False, False),
+    ("full", True, True, True, True, False),
+    ("orca", False, False, False, False, True),
+])
+def test_each_variant_adds_one_layer(name, bvc, lag, congestion, corridors, orca):
+    f = VariantFlags.of(name)
+    assert (f.bvc, f.lag_aware, f.congestion, f.corridors, f.orca) == (bvc, lag, congestion, corridors, orca)
+    assert f.name == Variant(name)
+    assert not VariantFlags.of(name, lag_aware=False).lag_aware
+
+
+def test_an_unknown_variant_is_named():
+    with pytest.raises(ValueError, match="unknown variant 'fast'; known: independent, bvc"):
+        VariantFlags.of("fast")
+
+
+# ------------------------------------------------------------------------------------------- neighbours
+def test_neighbour_memory_keeps_the_newest_beacon_and_forgets_the_old_and_far():
+    mem = NeighbourMemory(0, timeout=2.0, sensing_radius=6.0)
+    mem.hear([_beacon(0, 1, 1), _beacon(3, 2.0, 0.0, t=1.0), _beacon(3, 9.0, 9.0, t=0.5),  # older: ignored
+              _beacon(5, 0.0, 7.0, t=1.0, status=ARRIVED), _beacon(8, 1.0, 0.0, math.pi / 2, v=0.5, t=0.2)])
+    nb = mem.around(1.5, (0.0, 0.0))
+    assert nb.ids.tolist() == [3, 8]  # not myself, not 5 (7 m away); by id
+    assert nb.p.tolist() == [[2.0, 0.0], [1.0, 0.0]] and nb.age.tolist() == [0.5, pytest.approx(1.3)]
+    assert nb.v[1] == pytest.approx([0.0, 0.5]) and nb.speed.tolist() == [0.0, 0.5]
+    assert nb.ids.dtype == np.int64 and nb.status.tolist() == [DRIVING, DRIVING]
+    assert mem.around(3.0, (0.0, 0.0)).ids.tolist() == [3]  # 8 not heard from for 2.8 s
+    assert len(mem.around(10.0, (0.0, 0.0))) == 0
+
+
+def test_parked_neighbours_are_arrived_or_stopped():
+    nb = Neighbours(np.zeros((3, 2)), np.zeros((3, 2)), np.full(3, 0.3), np.arange(3), np.array([DRIVING, ARRIVED,
+                    STOPPED]), np.zeros(3), np.zeros(3))
+    assert nb.parked().tolist() == [False, True, True]
+    assert Neighbours.empty().parked().size == 0
+
+
+# ------------------------------------------------------------------------------------------- path tracker
+def test_tracker_progress_moves_forward_within_its_window():
+    tr = PathTracker(TrackerParams(progress_window=10))
+    tr.set_path(_line_path(0, 0, 5, 0))
+    assert tr.path_id == 1 and tr.progress == 0
+    assert tr.update_progress(np.array([0.2, 0.1])) == pytest.approx(0.1)
+    assert tr.progress == 4
+    tr.update_progress(np.array([4.0, 0.0]))  # far ahead: only the window's end
+    assert tr.progress == 13
+    tr.update_progress(np.array([0.0, 0.0]))  # behind: never back
+    assert tr.progress == 13
+    tr.set_path(_line_path(0, 0, 1, 0))
+    assert tr.path_id == 2 and tr.progress == 0
+
+
+def test_tracker_target_looks_ahead_stops_at_the_stop_point_and_in_the_cell():
+    tr = PathTracker(TrackerParams(lookahead=0.6))
+    tr.set_path(_line_path(0, 0, 5, 0))
+    assert tr.target((5.0, 0.0), None, None) == pytest.approx([0.6, 0.0], abs=0.051)  # the sample at or before
+    assert tr.target((5.0, 0.0), None, 4) == pytest.approx([0.2, 0.0])  # the stop point
+    cell = buffered_voronoi_cell(np.array([0.0, 0.0]), 0.3, np.array([[1.0, 0.0]]), np.array([0.3]))
+    assert tr.target((5.0, 0.0), cell, None)[0] <= 0.2 + 1e-9  # the cell ends at x = 0.2
+    tr.progress = len(tr.path.x) - 5
+    assert tr.target((5.0, 0.0), None, None) == pytest.approx([5.0, 0.0])  # the path's end: the goal itself
+
+
+# ------------------------------------------------------------------------------------------- deadlock resolver
+def _stuck(resolver, tracker, nb, t0=0.0, until=3.0):
+    out = None
+    for t in np.arange(t0, until, 0.1):
+        out = resolver.resolve(float(t), np.array([1.0, 0.0, 0.0]), "cell", nb, False, tracker, np.array([2.0, 0.0]),
+                               replan=lambda: False, retarget=lambda: np.array([9.0, 9.0]))
+    return out
+
+
+def test_a_stuck_robot_yields_to_a_lower_id_and_replans_round_it():
+    tr = PathTracker()
+    tr.set_path(_line_path(0, 0, 5, 0))
+    tr.progress = 20
+    res = DeadlockResolver(5, 0.3, DeadlockParams(stuck_time=2.0, yield_time=6.0))
+    nb = Neighbours.moving([[1.8, 0.0]], [[0.0, 0.0]], [0.3])  # id 0 (lower), 0.2 m gap ahead
+    calls = []
+
+    def replan():
+        calls.append(res.obstacles())
+        return True
+
+    target, t = None, 0.0
+    while not calls and t < 3.0:
+        target = res.resolve(t, np.array([1.0, 0.0, 0.0]), "cell", nb, False, tr, np.array([2.0, 0.0]),
+                             replan=replan, retarget=lambda: np.array([1.0, 1.0]))
+        t = round(t + 0.1, 1)
+    assert t == pytest.approx(2.1)  # after stuck_time without progress
+    assert len(calls) == 1 and len(calls[0]) == 1  # the neighbour became a temporary obstacle ...
+    disk = calls[0][0]
+    assert disk.contains(disk.centroid) and disk.centroid.x == pytest.approx(1.8)
+    assert disk.distance(__import__("shapely").geometry.Point(1.0, 0.0)) > 0  # ... that leaves the robot out
+    assert target == pytest.approx([1.0, 1.0]) and res.yields == 1  # the target on the new path
+    assert not res.yield_over(7.0) and res.yield_over(8.2) and res.obstacles() == ()
+
+
+def test_a_stuck_robot_with_no_path_round_steps_to_the_right():
+    tr = PathTracker()
+    tr.set_path(_line_path(0, 0, 5, 0))
+    res = DeadlockResolver(0, 0.3, DeadlockParams(stuck_time=2.0))  # id 0: nobody has priority over it
+    nb = Neighbours.moving([[1.8, 0.0]], [[0.0, 0.0]], [0.3])
+    step = _stuck(res, tr, nb, until=2.15)
+    # to the right of the line towards the neighbour (+x): -y, tilted back
+    assert step[1] < -0.5 and step[0] < 1.0 and res.detours == 1 and res.yields == 0
+    assert math.hypot(step[0] - 1.0, step[1]) == pytest.approx(0.8)
+
+
+def test_a_robot_held_on_purpose_is_not_stuck():
+    tr = PathTracker()
+    tr.set_path(_line_path(0, 0, 5, 0))
+    res = DeadlockResolver(5, 0.3)
+    nb = Neighbours.moving([[1.8, 0.0]], [[0.0, 0.0]], [0.3])
+    for t in np.arange(0.0, 5.0, 0.1):
+        out = res.resolve(float(t), np.array([1.0, 0.0, 0.0]), "cell", nb, True, tr, np.array([2.0, 0.0]),
+                          replan=lambda: pytest.fail("held robots do not replan"), retarget=lambda: None)
+        assert out == pytest.approx([2.0, 0.0])
+    assert res.yields == res.detours == 0
+
+
+# ------------------------------------------------------------------------------------------- corridor gate
+@pytest.fixture(scope="module")
+def two():
+    sc = load_scenario(TWO)
+    return sc, scenario_corridors(sc)
+
+
+def _gate(two, robot=5):
+    sc, corridors = two
+    return CorridorGate(robot, corridors, sc.robot.radius, sc.world.rasterize(0.05), params=GateParams())
+
+
+def test_mouth_queue_lets_only_the_robot_nearest_the_entry_drive(two):
+    gate = _gate(two)
+    tr = PathTracker()
+    tr.set_path(_line_path(2.5, 11.5, 2.5, 1.0))
+    entry = path_crossings(tr.path, two[1])[0].entry_index
+    k = int(np.argmin(np.abs(tr.path.y - 9.8)))  # 1.8 m from the entry at y = 8
+    tr.progress = k
+    me = np.array([2.5, tr.path.y[k], -math.pi / 2])
+    ahead = Neighbours.moving([[2.5, 8.5]], [[0.0, -0.5]], [0.3])  # 0.5 m from the entry: nearer, 0.7 m gap
+    d = gate.queue(me, ahead, tr, None)
+    assert d.stop_index == k and d.retreat is None  # in the zone: hold where it is
+    close = Neighbours.moving([[2.5, 9.0]], [[0.0, -0.5]], [0.3])  # and right in front (gap 0.2 m < 0.5)
+    d = gate.queue(me, close, tr, None)
+    assert d.stop_index == k and d.retreat is not None and d.retreat[1] > me[1]  # backs away from it
+    behind = Neighbours.moving([[2.5, 10.5]], [[0.0, -0.5]], [0.3])
+    assert gate.queue(me, behind, tr, None).stop_index is None  # nobody nearer: it drives
+    parked = Neighbours(ahead.p, ahead.v, ahead.r, ahead.ids, np.array([WAITING]), ahead.speed, ahead.age)
+    assert gate.queue(me, parked, tr, None).stop_index is None  # a robot not driving is no one to wait for
+    # outside the zone: hold at its edge
+    k_far = int(np.argmin(np.abs(tr.path.y - 10.8)))
+    tr.progress = k_far
+    d = gate.queue(np.array([2.5, tr.path.y[k_far], 0.0]), ahead, tr, None)
+    assert tr.path.s[entry] - tr.path.s[d.stop_index] == pytest.approx(2.0, abs=0.06)
+
+
+def test_a_waiting_robot_holds_where_the_denial_found_it_or_beside_the_stop_point(two):
+    gate = _gate(two)
+    tr = PathTracker()
+    tr.set_path(_line_path(2.5, 11.5, 2.5, 1.0))
+    tr.progress = 10
+    assert gate.hold(True, 30, tr) == (10, None)  # it stays at 10 (where it started waiting), not 30
+    tr.progress = 40
+    assert gate.hold(True, 30, tr)[0] == 10  # still the first waiting point
+    gate.hold(False, 30, tr)  # done waiting
+    stop, spot = gate.hold(True, 30, tr)  # waits again, already past the stop point: a spot beside it
+    assert spot is not None and abs(spot[0] - 2.5) == pytest.approx(1.2) and spot[1] == pytest.approx(tr.path.y[30])
+
+
+def test_a_sync_that_would_see_nothing_new_is_skipped_but_keeps_the_stop_point(two):
+    gate = _gate(two)
+    tr = PathTracker()
+    tr.set_path(_line_path(2.5, 11.5, 2.5, 1.0))
+    first = gate.sync(0.0, tr, (2.5, 11.5))
+    assert [r.op for r in first.requests] == [BOOK] and first.stop_index is not None
+    again = gate.sync(0.0, tr, (2.5, 11.5))
+    assert again.requests == [] and again.stop_index == first.stop_index
+    later = gate.sync(1.6, tr, (2.5, 11.5))  # time moved: the unanswered request is sent again
+    assert [r.request_id for r in later.requests] == [first.requests[0].request_id]
+
+
+# ------------------------------------------------------------------------------------------- the coordinator
+def _state(rid, x, y, theta, t=0.0, v=0.0):
+    return RobotState(rid, t, x, y, theta, v, 0.0)
+
+
+def _reply(req, status, t, until=0.0, holder=-1):
+    return ReservationReply(req.robot, t, req.request_id, status, req.corridor, req.direction, req.start, req.end,
+                            holder, -req.direction if status == DENIED else 0, until, "")
+
+
+@pytest.fixture(scope="module")
+def two_sc():
+    return load_scenario(TWO)
+
+
+def _core(sc, robot=0):
+    return build_agent_core(sc, sc.agents[robot])
+
+
+def test_case_3_a_denied_robot_takes_the_other_corridor_when_the_wait_is_long(two_sc):
+    core = _core(two_sc)
+    a = two_sc.agents[0]
+    act = core.step(Observation(0.0, _state(0, *a.start)))
+    (req,) = act.requests
+    first = path_crossings(core.path, core.corridors)
+    assert req.op == BOOK and req.corridor == first[0].corridor and isinstance(act.telemetry, Telemetry)
+    stop = act.telemetry.stop_index  # may not pass the stop point 2 m before the entry until granted
+    assert stop is not None and core.path.y[stop] >= 10.0 - 1e-9 and act.telemetry.target[1] >= 10.0 - 1e-9
+    path_id = core.path_id
+    act = core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, DENIED, 0.1, 100.0, 1),)))
+    assert core.path_id > path_id and core.replans >= 1 and not core.waiting
+    other = path_crossings(core.path, core.corridors)
+    assert [c.corridor for c in other] != [first[0].corridor]  # round the denied corridor, through the other
+    assert max(core.path.x) > 7.0
+
+
+def test_an_error_reply_blocks_briefly_so_the_robot_waits_and_then_books_again(two_sc):
+    core = _core(two_sc)
+    a = two_sc.agents[0]
+    (req,) = core.step(Observation(0.0, _state(0, *a.start))).requests
+    path_id = core.path_id
+    act = core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, ERROR, 0.1),)))
+    # blocked for error_block + block_margin = 3 s: waiting is cheaper than the 10 m detour
+    assert core.waiting and core.path_id == path_id and act.requests == ()
+    assert act.beacon.status == DRIVING  # the beacon says what it was at the start of the tick
+    act = core.step(Observation(0.2, _state(0, *a.start, t=0.2)))
+    assert act.beacon.status == WAITING and act.command.v == 0.0
+    t, requests = 0.2, []
+    while not requests and t < 5.0:
+        t = round(t + 0.1, 1)
+        requests = core.step(Observation(t, _state(0, *a.start, t=t))).requests
+    assert 3.0 <= t <= 3.3 and [r.op for r in requests] == [BOOK] and requests[0].corridor == req.corridor
+
+
+def test_a_lease_that_lapses_inside_the_corridor_does_not_stop_the_robot(two_sc):
+    core = _core(two_sc)
+    a = two_sc.agents[0]
+    (req,) = core.step(Observation(0.0, _state(0, *a.start))).requests
+    core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, GRANTED, 0.1),)))
+    assert core.gate.client.holds(req.corridor)
+    core.step(Observation(3.0, _state(0, 2.5, 7.8, -math.pi / 2, t=3.0, v=0.8)))  # in, on its lease
+    # the robot is now half way through the corridor, long after its lease ended
+    t = req.end + 5.0
+    act = core.step(Observation(t, _state(0, 2.5, 6.0, -math.pi / 2, t=t, v=0.5)))
+    assert act.telemetry.stop_index is None and act.command.v > 0.0  # it goes on through
+    assert all(r.op != BOOK for r in act.requests) and core.gate.client.holds(req.corridor)
+
+
+def test_the_mouth_queue_makes_the_second_robot_back_off(two_sc):
+    core = _core(two_sc)
+    a = two_sc.agents[0]
+    (req,) = core.step(Observation(0.0, _state(0, *a.start))).requests
+    core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, GRANTED, 0.1),)))
+    # robot 0 stands 1.4 m from the entry; robot 3 (higher id, but nearer the entry) drives just in front
+    st = _state(0, 2.5, 9.4, -math.pi / 2, t=0.2)
+    ahead = _beacon(3, 2.5, 8.85, -math.pi / 2, v=0.3, t=0.2)
+    act = core.step(Observation(0.2, st, beacons=(ahead,)))
+    assert act.telemetry.target[1] > 9.4  # backing away from the robot ahead, up the approach
+    assert act.telemetry.neighbours == 1
+
+
+def test_an_arrived_robot_releases_its_bookings_and_stops(two_sc):
+    core = _core(two_sc)
+    a = two_sc.agents[0]
+    (req,) = core.step(Observation(0.0, _state(0, *a.start))).requests
+    core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, GRANTED, 0.1),)))
+    gx, gy, gth = a.goal
+    act = core.step(Observation(30.0, _state(0, gx, gy, gth, t=30.0, v=0.3)))
+    assert core.arrived and [r.op for r in act.requests] == ["release"]
+    assert act.telemetry.target is None and act.telemetry.neighbours == 0 and act.command.v < 0.3
+    assert core.remaining(gx, gy, gth) == 0.0
+    nxt = core.step(Observation(30.1, _state(0, gx, gy, gth, t=30.1)))
+    assert nxt.beacon.status == ARRIVED
+
+
+def test_remaining_is_none_off_the_lattice(two_sc):
+    core = _core(two_sc)
+    assert core.remaining(5.0, 6.0, 0.0) is None  # inside the shelving
+    assert core.remaining(*two_sc.agents[0].start) > 5.0
+
+
+def test_config_rejects_an_unknown_variant(two_sc):
+    with pytest.raises(ValueError, match="unknown variant"):
+        AgentConfig.from_scenario(two_sc, "nope")
