@@ -58,17 +58,21 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="a built-in name (env1, env2) or a path to a scenario .toml")
-    p.add_argument("--agents", type=_positive_int, help="agent count (generator-based agents only)")
+    p.add_argument("scenario", help="a built-in name (env1, env2, warehouse), a scenario .toml or a MovingAI .map")
+    p.add_argument("--agents", type=_positive_int, help="agent count (the row generator's, or the first N pairs "
+                   "of a MovingAI .scen)")
     p.add_argument("--spacing", type=_positive_float, help="vertical spacing of the rows, m (generator only)")
+    p.add_argument("--scen", metavar="FILE.scen", help="with a .map: its MovingAI scenario file (default "
+                   "<map>-random-1.scen beside it)")
+    p.add_argument("--cell-size", type=_positive_float, metavar="M", help="with a .map: metres per cell "
+                   "(default 1)")
 
 
 def cmd_scenario_show(args: argparse.Namespace) -> int:
     from voronav.tools.plots import scenario_figure
     from voronav.world.corridors import scenario_corridors
-    from voronav.world.scenario import load_scenario
 
-    sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
+    sc = _resolve_scenario(args)
     corridors = scenario_corridors(sc)
     title = f"{sc.name}: {len(sc.agents)} agents, {len(corridors)} corridors"
     out = scenario_figure(sc.world, corridors, [a.start for a in sc.agents], [a.goal for a in sc.agents],
@@ -79,9 +83,8 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
 
 def cmd_scenario_corridors(args: argparse.Namespace) -> int:
     from voronav.world.corridors import scenario_corridors
-    from voronav.world.scenario import load_scenario
 
-    sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
+    sc = _resolve_scenario(args)
     corridors = scenario_corridors(sc)
     if args.json:
         print(json.dumps({"scenario": sc.name, "corridors": [c.to_dict() for c in corridors]}))
@@ -96,9 +99,8 @@ def cmd_scenario_corridors(args: argparse.Namespace) -> int:
 
 def cmd_scenario_check(args: argparse.Namespace) -> int:
     from voronav.agent.navigation import check_reachable, scenario_lattice
-    from voronav.world.scenario import load_scenario
 
-    sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing)
+    sc = _resolve_scenario(args)
     lattice = scenario_lattice(sc)
     check_reachable(sc, lattice)
     print(f"{sc.name}: {len(sc.agents)} agents, every goal reachable on the lattice "
@@ -198,10 +200,19 @@ def _resolve_scenario(args: argparse.Namespace):
     """The scenario named on the command line, with every override applied."""
     from dataclasses import replace
 
-    from voronav.world.scenario import load_scenario
+    from voronav.world.scenario import load_scenario, movingai_scenario
 
-    sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing,
-                       variant=getattr(args, "variant", None), seed=getattr(args, "seed", None))
+    if str(args.scenario).endswith(".map"):  # a MovingAI case straight from its files
+        if args.spacing is not None:
+            raise VoronavError("--spacing is for the row generator; a MovingAI case takes --agents and --scen")
+        sc = movingai_scenario(args.scenario, getattr(args, "scen", None), agents=args.agents,
+                               cell_size=getattr(args, "cell_size", None) or 1.0,
+                               variant=getattr(args, "variant", None), seed=getattr(args, "seed", None))
+    elif getattr(args, "scen", None):
+        raise VoronavError("--scen goes with a MovingAI .map as the scenario")
+    else:
+        sc = load_scenario(args.scenario, agents=args.agents, spacing=args.spacing,
+                           variant=getattr(args, "variant", None), seed=getattr(args, "seed", None))
     chan = sc.channel
     for name, field_name in (("beacon", "beacons"), ("resv", "reservation")):
         spec = getattr(chan, field_name)
@@ -212,7 +223,11 @@ def _resolve_scenario(args: argparse.Namespace):
                 changes[key] = val
         if changes:
             chan = replace(chan, **{field_name: replace(spec, **changes)})
-    return replace(sc, channel=chan) if chan is not sc.channel else sc
+    if chan is not sc.channel:
+        sc = replace(sc, channel=chan)
+    if getattr(args, "time_limit", None) is not None:
+        sc = replace(sc, time_limit=args.time_limit)
+    return sc
 
 
 def _install_stop() -> threading.Event:
@@ -286,6 +301,21 @@ def _check_variant_available(variant: str) -> None:
         require_pyrvo()
 
 
+def _ready(sc, bar=None):
+    """The scenario as it will run: its lattice built (or loaded), every goal checked reachable, its time limit
+    derived when it sets none (the progress bar says so meanwhile)."""
+    from voronav.agent.navigation import check_reachable, scenario_lattice, with_time_limit
+
+    if bar is not None:
+        bar.starting("building the lattice (cached after the first run on a map) and checking every goal")
+    lattice = scenario_lattice(sc)
+    check_reachable(sc, lattice)
+    sc = with_time_limit(sc, lattice)
+    if bar is not None:
+        bar.time_limit = sc.time_limit
+    return sc
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from voronav.tools.progress import RunProgress
 
@@ -299,7 +329,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         previous = stop.install()
         try:
             with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
-                bar.starting("building the lattice and checking every goal is reachable")
+                sc = _ready(sc, bar)
                 _, summary = run_recorded(sc, mcap, progress=bar.update, should_stop=stop)
         finally:
             import signal
@@ -314,7 +344,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     mcap, png = _output_paths(args, Path("runs") / f"{run_id or 'RUN'}.mcap")
     opts = FleetOptions(mode=args.mode, mcap=mcap if args.output else None, connect=args.connect, run=run_id)
     with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
-        bar.starting("checking the scenario and warming the lattice cache")
+        sc = _ready(sc, bar)
+        bar.starting("starting the processes")
         fr = run_fleet(sc, opts, on_progress=lambda p: bar.update(p.t, p.arrived, p.collided),
                        on_live=lambda live, n: bar.starting(f"{live}/{n} agents live"))
     m = fr.summary.to_dict()
@@ -340,7 +371,7 @@ def cmd_world(args: argparse.Namespace) -> int:
             raise VoronavError(f"{args.resolved}: cannot read the resolved scenario: {exc}") from None
         sc = scenario_from_dict(data, source=data.get("source", args.resolved))
     elif args.scenario:
-        sc = _resolve_scenario(args)
+        sc = _ready(_resolve_scenario(args))
     else:
         raise VoronavError("name a scenario (env1, env2 or a .toml) or pass --resolved FILE")
     stop = _install_stop()
@@ -545,8 +576,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_scenario_check)
 
     p = sub.add_parser("run", help="run a scenario as a fleet of processes (default: the env1 demo)")
-    p.add_argument("scenario", nargs="?", default="env1", help="built-in name or TOML path (default env1)")
-    p.add_argument("--agents", type=_positive_int, help="agent count (generator-based agents only)")
+    p.add_argument("scenario", nargs="?", default="env1", help="built-in name, TOML path or MovingAI .map "
+                   "(default env1)")
+    p.add_argument("--agents", type=_positive_int, help="agent count (the row generator's, or the first N pairs "
+                   "of a MovingAI .scen)")
+    p.add_argument("--scen", metavar="FILE.scen", help="with a .map: its MovingAI scenario file (default "
+                   "<map>-random-1.scen beside it)")
+    p.add_argument("--cell-size", type=_positive_float, metavar="M", help="with a .map: metres per cell "
+                   "(default 1)")
+    p.add_argument("--time-limit", type=_positive_float, metavar="S", help="sim s before the run ends (default: "
+                   "the scenario's, or 3 x the longest independent travel time + 60 s)")
     p.add_argument("--spacing", type=_positive_float, help="vertical spacing of the rows, m (generator only)")
     p.add_argument("--variant", choices=VARIANT_CHOICES,
                    help="method, ablation or baseline (default: the scenario's, normally full)")

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from voronav.agent.core import CLEARANCE_RESOLUTION, AgentConfig, build_agent_core
-from voronav.agent.navigation import check_reachable, scenario_lattice
+from voronav.agent.navigation import check_reachable, scenario_lattice, with_time_limit
 from voronav.agent.stepper import AgentStepper
 from voronav.reservation.batch import handle_batch
 from voronav.reservation.table import ReservationTable
@@ -61,6 +61,7 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     cfg = config or AgentConfig.from_scenario(scenario, variant)
     lattice = scenario_lattice(scenario)
     check_reachable(scenario, lattice)
+    scenario = with_time_limit(scenario, lattice)
     corridors = scenario_corridors(scenario)
     clearance = scenario.world.rasterize(CLEARANCE_RESOLUTION)  # one raster for every robot of this process
     fleet = FleetSim(scenario, stall_window=stall_window, stop_when_stalled=stop_when_stalled, sink=sink)
@@ -100,6 +101,10 @@ def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None, pr
     from voronav.world.recording import RunRecorder
 
     variant = scenario.planner.variant
+    if scenario.time_limit is None:  # the recording's scenario is the one run: with its derived limit
+        lattice = scenario_lattice(scenario)
+        check_reachable(scenario, lattice)
+        scenario = with_time_limit(scenario, lattice)
     recorder = RunRecorder(mcap, scenario, scenario_corridors(scenario),
                            meta={"variant": variant, "runner": RUNNER, "mode": RunMode.LOCKSTEP,
                                  "stall_window": STALL_WINDOW, **(meta or {})})
@@ -109,7 +114,7 @@ def run_recorded(scenario: Scenario, mcap: Path, *, meta: dict | None = None, pr
         result = run_inprocess(scenario, progress=progress, sink=recorder, should_stop=should_stop)
         summary = RunSummary.of_run(result.metrics.to_dict(), result.end_reason, variant=variant,
                                     mode=RunMode.LOCKSTEP, runner=RUNNER, run=(meta or {}).get("run"),
-                                    mcap=str(mcap))
+                                    mcap=str(mcap), extra={"time_limit": scenario.time_limit})
     finally:
         recorder.finish(summary.to_dict())
     return result, summary

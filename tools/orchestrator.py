@@ -169,9 +169,11 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     """Run ``sc`` as processes (see the module docstring). ``on_live(live, n)`` is called while the agents come
     up; ``on_progress`` with the world's progress once it ticks. When the run could not be made, the recording
     is removed and only the logs folder (named in the summary's error) is left."""
-    from voronav.agent.navigation import check_reachable, scenario_lattice
+    from voronav.agent.navigation import check_reachable, scenario_lattice, with_time_limit
 
-    check_reachable(sc, scenario_lattice(sc))  # also warms the lattice cache for the agents
+    lattice = scenario_lattice(sc)  # also warms the lattice cache for the agents
+    check_reachable(sc, lattice)
+    sc = with_time_limit(sc, lattice)  # every process runs the same, resolved scenario
     run = check_run_id(opts.run) if opts.run else default_run_id(sc)
     keys = Keys(run)
     shown = Path(opts.mcap) if opts.mcap else Path("runs") / f"{run}.mcap"  # as the user named it

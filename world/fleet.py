@@ -108,6 +108,8 @@ class FleetSim:
         self.events: list[Event] = []
         self.sink = sink
         self.k = 0
+        if scenario.time_limit is None:
+            raise ValueError(f"{scenario.name}: no time limit (agent.navigation.with_time_limit derives one)")
         self.n_ticks = int(round(scenario.time_limit / scenario.dt))
         self.per_second = max(1, int(round(1.0 / scenario.dt)))
         self.end_reason: EndReason | None = None

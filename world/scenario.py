@@ -9,7 +9,7 @@ TOML layout. Only ``[map]`` and ``[agents]`` are required; every other key is op
 
     name = "my-scenario"      # default: the file stem
     seed = 0                  # integer >= 0
-    time_limit = 300.0        # simulated seconds, > 0
+    time_limit = 300.0        # simulated seconds, > 0; unset: 3 x the longest independent travel time + 60 s
     dt = 0.1                  # simulation step, seconds, > 0 and <= time_limit
     goal_tolerance = 0.3      # metres, > 0
     # source = "..."          # written by scenario_to_dict to record the origin; ignored on load
@@ -89,6 +89,7 @@ AGENT_SOURCES: tuple[str, ...] = ("generator", "list", "scen")
 GENERATORS: tuple[str, ...] = ("rows",)
 DEFAULT_CELL_SIZE = 1.0
 BUILTIN_PREFIX = "builtin:"
+BUILTIN_TIME_LIMIT = 300.0  # s, the built-in environments' limit (a scenario file without one derives its own)
 
 _TOP_KEYS = ("name", "source", "seed", "time_limit", "dt", "goal_tolerance",
              "map", "robot", "planner", "channel", "agents")
@@ -329,7 +330,7 @@ class Scenario:
     channel: ChannelModel
     agents: tuple[AgentSpec, ...]
     seed: int = 0
-    time_limit: float = 300.0
+    time_limit: float | None = None  # s; None: derived from the robots' independent travel times when run
     dt: float = 0.1
     goal_tolerance: float = 0.3
 
@@ -345,10 +346,12 @@ class Scenario:
                                     source=src, key=name)
         object.__setattr__(self, "seed", _integer(self.seed, "seed", src, minimum=0))
         for name in ("time_limit", "dt", "goal_tolerance"):
+            if name == "time_limit" and self.time_limit is None:
+                continue
             value = _number(getattr(self, name), name, src)
             _check_rule(value, "positive", name, src)
             object.__setattr__(self, name, value)
-        if self.dt > self.time_limit:
+        if self.time_limit is not None and self.dt > self.time_limit:
             raise ScenarioError(f"dt ({self.dt:g} s) exceeds time_limit ({self.time_limit:g} s)",
                                 source=src, key="dt")
         agents = tuple(self.agents)
@@ -674,10 +677,12 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str, base_dir: Path |
             raise ScenarioError(f"missing [{needed}] table", source=source, key=needed)
 
     scen_seed = _integer(data.get("seed", 0), "seed", source, minimum=0)
-    scalars: dict[str, float] = {}
-    for key, default in (("time_limit", 300.0), ("dt", 0.1), ("goal_tolerance", 0.3)):
-        scalars[key] = _number(data.get(key, default), key, source)
-        _check_rule(scalars[key], "positive", key, source)
+    scalars: dict[str, float | None] = {"time_limit": None}  # unset (or None when exported): derived when run
+    for key, default in (("time_limit", None), ("dt", 0.1), ("goal_tolerance", 0.3)):
+        value = data.get(key, default)
+        if value is not None:
+            scalars[key] = _number(value, key, source)
+            _check_rule(scalars[key], "positive", key, source)
 
     robot = _build_spec(RobotSpec, data.get("robot", {}), "robot", source)
     planner = _build_spec(PlannerSpec, data.get("planner", {}), "planner", source)
@@ -697,7 +702,9 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str, base_dir: Path |
 
 def _builtin_data(name: str) -> dict[str, Any]:
     defaults = getattr(environments, "BUILTIN_AGENT_DEFAULTS", {}).get(name, {})
-    return {"name": name, "map": {"builtin": name}, "agents": {"generator": "rows", **defaults}}
+    # the built-ins keep the paper's fixed limit, so their results stay comparable across agent counts
+    return {"name": name, "time_limit": BUILTIN_TIME_LIMIT, "map": {"builtin": name},
+            "agents": {"generator": "rows", **defaults}}
 
 
 def load_scenario(spec: str | Path, *, agents: int | None = None, spacing: float | None = None,
@@ -742,6 +749,28 @@ def load_scenario(spec: str | Path, *, agents: int | None = None, spacing: float
 def _ring_coords(coords: Any) -> list[list[float]]:
     pts = [[float(x), float(y)] for x, y, *_ in coords]
     return pts[:-1] if len(pts) > 1 and pts[0] == pts[-1] else pts
+
+
+def movingai_scenario(map_path: str | Path, scen_path: str | Path | None = None, *, agents: int | None = None,
+                      cell_size: float = DEFAULT_CELL_SIZE, variant: str | None = None, seed: int | None = None,
+                      time_limit: float | None = None) -> Scenario:
+    """A MovingAI case without a TOML file: the ``.map``, the first ``agents`` start/goal pairs of the
+    ``.scen`` (default: ``<map>-random-1.scen`` beside the map; every pair when ``agents`` is None), robots
+    as the defaults, the time limit derived when not given."""
+    map_path = Path(map_path)
+    if scen_path is None:
+        scen_path = map_path.with_name(f"{map_path.stem}-random-1.scen")
+        if not scen_path.is_file():
+            raise ScenarioError(f"no scenario file given and no {scen_path.name} beside the map: pass --scen",
+                                source=str(map_path))
+    data: dict[str, Any] = {"name": map_path.stem,
+                            "map": {"movingai": str(map_path.absolute()), "cell_size": cell_size},
+                            "agents": {"scen": str(Path(scen_path).absolute())}}
+    if agents is not None:
+        data["agents"]["count"] = agents
+    if time_limit is not None:
+        data["time_limit"] = time_limit
+    return scenario_from_dict(data, source=str(map_path), variant=variant, seed=seed)
 
 
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:

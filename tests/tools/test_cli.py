@@ -211,3 +211,18 @@ def test_an_interrupted_in_process_run_says_so(tmp_path, capsys):
     assert doc["interrupted"] is True and doc["sim_time"] == pytest.approx(15.0)
     assert "INTERRUPTED at 15.0 sim s" in out and "success rate (partial)" in out
     assert len(load_run(mcap).times) == 151
+
+
+def test_a_movingai_case_runs_straight_from_its_files(tmp_path, monkeypatch, capsys):
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[1] / "data"
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(data / "small.map"), "--scen", str(data / "small.scen"), "--agents", "2",
+                 "--inprocess", "--quiet", "--json", "-o", "m.mcap"]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert doc["agents"] == 2 and doc["time_limit"] > 60  # derived: 3 x the longest trip + 60 s
+    assert main(["run", str(data / "small.map"), "--spacing", "2", "--inprocess", "--quiet"]) == 2
+    assert "--spacing is for the row generator" in capsys.readouterr().err
+    assert main(["run", "env1", "--scen", "x.scen", "--inprocess", "--quiet"]) == 2
+    assert "--scen goes with a MovingAI .map" in capsys.readouterr().err

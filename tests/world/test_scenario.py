@@ -131,7 +131,8 @@ def test_defaults_when_sections_are_omitted(tmp_path: Path) -> None:
     text = make_toml(top="", robot="", planner="", channel="")
     s = load_scenario(write(tmp_path, text, "defaults.toml"))
     assert s.name == "defaults"  # file stem
-    assert s.seed == 0 and s.time_limit == 300.0 and s.dt == 0.1
+    assert s.seed == 0 and s.time_limit is None and s.dt == 0.1  # no limit set: derived when run
+    assert load_scenario("env1").time_limit == 300.0  # the built-ins keep the paper's
     assert s.robot == RobotSpec() and s.planner == PlannerSpec() and s.channel == ChannelModel()
     assert RobotSpec() == RobotSpec(0.3, 1.0, 2.0, 1.0, 4.0, 6.0, 0.5)
     assert PlannerSpec().variant == "full" and PlannerSpec().reverse is False
