@@ -334,8 +334,9 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
             summary = RunSummary.of_run(
                 metrics.to_dict(), fleet.end_reason, variant=scenario.planner.variant, mode=opts.mode,
                 runner=RUNNER, run=run, mcap=str(opts.mcap) if opts.mcap else None,
-                extra={"time_limit": scenario.time_limit, "malformed": shell.inbox.total, "malformed_by_key": dict(shell.inbox.dropped),
-                       "service_failures": shell.service_failures, "world_ready_after": live_at,
+                extra={"time_limit": scenario.time_limit, "malformed": shell.inbox.total,
+                       "malformed_by_key": dict(shell.inbox.dropped), "service_failures": shell.service_failures,
+                       "world_ready_after": live_at,
                        **shell.timing_summary()})
             if recorder is not None:
                 recorder.finish(summary.to_dict())
