@@ -45,7 +45,7 @@ from voronav.agent.orca import (
     preferred_velocity,
     unicycle_from_velocity,
 )
-from voronav.agent.tracker import PathTracker, TrackerParams
+from voronav.agent.tracker import Limit, PathTracker, TrackerParams
 from voronav.agent.variant import VariantFlags
 from voronav.world.corridors import Corridor
 from voronav.world.geometry import ClearanceGrid
@@ -59,6 +59,7 @@ from voronav.world.messages import (
     ReservationRequest,
     RobotState,
     Variant,
+    WaitKind,
 )
 from voronav.world.scenario import AgentSpec, Scenario
 
@@ -125,6 +126,9 @@ class Telemetry:
     waiting: bool  # every route blocked: waiting for a corridor
     stop_index: int | None  # the sample the robot may not pass; None: no limit
     target: tuple[float, float] | None  # the point driven to; None once arrived
+    wait: WaitKind = WaitKind.NONE  # what holds it back, if anything
+    wait_on: tuple[int, ...] = ()  # the robots it waits for
+    wait_corridor: int | None = None  # the corridor it waits for
 
 
 @dataclass(frozen=True)
@@ -258,10 +262,10 @@ class AgentCore:
                 requests += out.requests
                 stop_index = out.stop_index
 
-        retreat = None
+        retreat, queue = None, None
         if gate is not None:
             decision = gate.queue(pose, nb, tracker, stop_index)
-            stop_index, retreat = decision.stop_index, decision.retreat
+            stop_index, retreat, queue = decision.stop_index, decision.retreat, decision.queue
 
         cell = self._cell(pose, nb) if flags.bvc and len(nb) else None
         self.last_cell = cell
@@ -277,9 +281,35 @@ class AgentCore:
             if retreat is not None:
                 target = retreat
             v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
+        wait, wait_on, wait_corridor = self._wait(cell, nb, stop_index, queue)
         telemetry = Telemetry(tracker.path_id, tracker.progress, len(nb), self.waiting, stop_index,
-                              (float(target[0]), float(target[1])))
+                              (float(target[0]), float(target[1])), wait, wait_on, wait_corridor)
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
+
+    def _wait(self, cell: HalfPlanes | None, nb: Neighbours, stop_index: int | None,
+              queue: tuple[int, int] | None) -> tuple[WaitKind, tuple[int, ...], int | None]:
+        """What holds the robot back this tick (for the deadlock explainer and the world's stop rule): every
+        route blocked, the mouth queue, a stop point without a grant, or its cell; nothing while it drives."""
+        gate, tracker = self.gate, self.tracker
+        if gate is not None and self.waiting:
+            blocked = gate.client.blocked()
+            corridor = blocked[0] if blocked else gate.next_corridor(tracker)
+            holders = tuple(sorted({h for c in blocked if (h := gate.holder_of(c)) is not None}))
+            return WaitKind.BLOCKED, holders, corridor
+        last, why = tracker.limit(cell, stop_index)
+        if why is Limit.STOP and gate is not None:
+            if queue is not None:
+                return WaitKind.QUEUE, (queue[1],), queue[0]
+            corridor = gate.next_corridor(tracker)
+            holder = gate.holder_of(corridor) if corridor is not None else None
+            return WaitKind.CORRIDOR, () if holder is None else (holder,), corridor
+        if why is Limit.CELL and cell is not None:
+            path = tracker.path
+            k = min(last + 1, path.x.size - 1)
+            p = np.array([path.x[k], path.y[k]])
+            over = np.flatnonzero(cell.normals @ p > cell.offsets)  # the planes the next sample crosses
+            return WaitKind.CELL, tuple(int(nb.ids[j]) for j in over if j < len(nb)), None
+        return WaitKind.NONE, (), None
 
     def _target(self, cell: HalfPlanes | None, stop_index: int | None) -> np.ndarray:
         """The look-ahead target, held where the gate says a robot waiting for a corridor stands."""

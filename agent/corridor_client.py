@@ -116,6 +116,7 @@ class CorridorClient:
         self.params = params or CorridorParams()
         self.bookings: dict[int, _Booking] = {}
         self.blocked_until: dict[int, float] = {}  # Case 3: corridor -> time it stops being an obstacle
+        self.blocked_by: dict[int, int | None] = {}  # ... and the robot holding it (None: an ERROR reply)
         self.denials = 0
         self.grants = 0
         self._seq = 0
@@ -157,6 +158,7 @@ class CorridorClient:
             self._on_reply(t, rep, out)
         for cid in [c for c, until in self.blocked_until.items() if until <= t]:
             del self.blocked_until[cid]
+            self.blocked_by.pop(cid, None)
             out.blocked_changed = True
         crossings = self.crossings(path, path_id)
         wanted: set[int] = set()
@@ -231,6 +233,7 @@ class CorridorClient:
             self.denials += 1
             until = rep.until if rep.status == DENIED else t + self.params.error_block
             self.blocked_until[rep.corridor] = max(until, t) + self.params.block_margin
+            self.blocked_by[rep.corridor] = rep.holder if rep.status == DENIED and rep.holder >= 0 else None
             del self.bookings[rep.corridor]
             out.blocked_changed = True
 

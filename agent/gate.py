@@ -41,6 +41,7 @@ class GateDecision:
 
     stop_index: int | None  # the path sample the robot may not pass; None: no limit
     retreat: np.ndarray | None = None  # a point to back off to (making room at a mouth), overriding the target
+    queue: tuple[int, int] | None = None  # (corridor, robot) the mouth queue gives way to, when it holds the robot
 
 
 class CorridorGate:
@@ -91,6 +92,17 @@ class CorridorGate:
             return None
         return max(0.0, max(self.client.blocked_until.values()) - t)
 
+    def next_corridor(self, tracker: PathTracker) -> int | None:
+        """The next corridor the path enters ahead of the robot (None when there is none)."""
+        for cr in self.client.crossings(tracker.path, tracker.path_id):
+            if cr.exit_index >= tracker.progress:
+                return cr.corridor
+        return None
+
+    def holder_of(self, corridor: int) -> int | None:
+        """Who holds a corridor the robot was denied (None: not denied, or the service did not answer)."""
+        return self.client.blocked_by.get(corridor)
+
     def allowed(self, xy: np.ndarray) -> bool:
         """False for a point inside a corridor the robot holds no lease of (a detour must not slip into one)."""
         for c in self.corridors:
@@ -121,6 +133,7 @@ class CorridorGate:
         if not np.any(ahead):
             return GateDecision(stop_index)
         retreat = None
+        first = int(nb.ids[np.flatnonzero(ahead)[np.argmin(d[ahead])]])  # the robot nearest the entry
         if d_me >= zone:
             hold = tracker.index_at_arc_length(path.s[entry] - zone)
         else:
@@ -132,7 +145,9 @@ class CorridorGate:
                 away = pose[:2] - nb.p[j]
                 cand = pose[:2] + p.retreat_step * away / max(float(np.hypot(*away)), 1e-9)
                 retreat = cand if self.allowed(cand) else None
-        return GateDecision(hold if stop_index is None else min(stop_index, hold), retreat)
+        held = stop_index is None or hold < stop_index
+        return GateDecision(hold if stop_index is None else min(stop_index, hold), retreat,
+                            (nxt[0].corridor, first) if held else None)
 
     # ------------------------------------------------------------------ waiting for a corridor
     def hold(self, waiting: bool, stop_index: int | None, tracker: PathTracker) -> tuple[int | None, np.ndarray | None]:

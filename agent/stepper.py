@@ -64,4 +64,6 @@ class AgentStepper:
                          remaining=None if remaining is None else float(remaining), tick_ms=float(tick_ms),
                          replans=int(core.replans), status=int(core.status()),
                          neighbours=int(action.telemetry.neighbours),
-                         path_id=int(core.path_id), path=path, bvc=bvc, costs=costs)
+                         path_id=int(core.path_id), path=path, bvc=bvc, costs=costs,
+                         wait=int(action.telemetry.wait), wait_on=list(action.telemetry.wait_on),
+                         wait_corridor=action.telemetry.wait_corridor)

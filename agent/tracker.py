@@ -8,11 +8,20 @@ ahead on the path, never past a stop point and no further than the path stays in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 from voronav.agent.bvc import HalfPlanes, furthest_inside_along_path
 from voronav.agent.planner import Path
+
+
+class Limit(StrEnum):
+    """What holds the look-ahead target where it is."""
+
+    LOOKAHEAD = "lookahead"  # nothing: the target is the look-ahead distance along the path
+    STOP = "stop"  # a stop point (no grant yet, the mouth queue, waiting for a corridor)
+    CELL = "cell"  # the Buffered Voronoi Cell: the path leaves it before the look-ahead point
 
 
 @dataclass(frozen=True)
@@ -61,6 +70,15 @@ class PathTracker:
     def target(self, goal: tuple[float, float], cell: HalfPlanes | None, stop_index: int | None) -> np.ndarray:
         """Algorithm 1: the point ``lookahead`` ahead on the path, no further than the path stays in the cell
         and never past ``stop_index``; the goal itself once that is the path's last sample."""
+        last, _ = self.limit(cell, stop_index)
+        path = self.path
+        if last >= path.x.size - 1:
+            return np.array(goal)
+        return np.array([path.x[last], path.y[last]])
+
+    def limit(self, cell: HalfPlanes | None, stop_index: int | None) -> tuple[int, Limit]:
+        """The path sample the target is at, and what put it there: the look-ahead distance, the stop point
+        or the cell (whichever is nearest; the look-ahead when none holds it back)."""
         path = self.path
         s_here = path.s[self.progress]
         last = int(np.searchsorted(path.s, s_here + self.params.lookahead, side="right") - 1)
@@ -68,10 +86,11 @@ class PathTracker:
         while last + 1 < path.x.size and path.s[last] - s_here < 1e-6 and \
                 last - self.progress < self.params.turn_samples:
             last += 1
-        if stop_index is not None:
-            last = min(last, max(stop_index, self.progress))
+        why = Limit.LOOKAHEAD
+        if stop_index is not None and max(stop_index, self.progress) < last:
+            last, why = max(stop_index, self.progress), Limit.STOP
         if cell is not None:
-            last = min(last, furthest_inside_along_path(cell, path.x, path.y, self.progress))
-        if last >= path.x.size - 1:
-            return np.array(goal)
-        return np.array([path.x[last], path.y[last]])
+            inside = furthest_inside_along_path(cell, path.x, path.y, self.progress)
+            if inside < last:
+                last, why = inside, Limit.CELL
+        return last, why

@@ -519,6 +519,20 @@ def cmd_report(args: argparse.Namespace) -> int:
     from voronav.tools.runfile import load_run, recompute_metrics, table
 
     run = load_run(args.mcap)
+    if args.why:
+        from voronav.tools.explain import explain, format_explanation
+
+        ex = explain(run)
+        print(format_explanation(ex))
+        if args.png:
+            from voronav.tools.plots import why_figure
+
+            print(f"wrote {why_figure(args.mcap, args.png)}")
+        if args.json:
+            print(json.dumps(ex.to_dict()))
+        return EXIT_MADE
+    if args.png:
+        raise VoronavError("--png goes with --why (the paths picture of a run: voronav plot RUN.mcap)")
     if args.csv:
         import csv
 
@@ -701,6 +715,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", choices=("poses", "events", "bookings", "deliveries", "steps", "paths"),
                    help="print this table as CSV instead (poses: every robot each tick; paths: metres per robot)")
     p.add_argument("--json", action="store_true", help="also print the metrics as one JSON object on the last line")
+    p.add_argument("--why", action="store_true", help="explain every robot that did not arrive: where it stopped, "
+                   "what it waited for, the wait-for cycles")
+    p.add_argument("--png", metavar="WHY.png", help="with --why: mark them on the map")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("table", help="the paper's Table I: every row for independent and full")

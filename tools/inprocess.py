@@ -5,7 +5,7 @@ loss; seeded; per channel: beacons, reservation).
 Per tick k (t = k dt): deliver what the channels have due at k (beacons to robots, requests to the reservation
 table, whose replies go back through the reservation channel); every agent core answers with a command, a beacon
 (sent to every robot within the sensing radius) and reservation requests; the world steps; metrics observe.
-The run ends when every robot has arrived, at the time limit, or once every robot still on its way is stalled.
+The run ends when every robot has arrived, at the time limit, or on a proven deadlock (``world.fleet.DeadlockProof``).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ class RunResult:
     end_reason: EndReason | None = None
 
 
-def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=None, stop_when_stalled: bool = True,
+def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=None, stop_on_deadlock: bool = True,
                   stall_window: float = STALL_WINDOW, config: AgentConfig | None = None,
                   sink: Sink | None = None, should_stop: Callable[[], bool] | None = None) -> RunResult:
     """Run a scenario with every core in this process; ``progress(t, arrived, collided)`` is called once per
@@ -64,7 +64,7 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     scenario = with_time_limit(scenario, lattice)
     corridors = scenario_corridors(scenario)
     clearance = scenario.world.rasterize(CLEARANCE_RESOLUTION)  # one raster for every robot of this process
-    fleet = FleetSim(scenario, stall_window=stall_window, stop_when_stalled=stop_when_stalled, sink=sink)
+    fleet = FleetSim(scenario, stall_window=stall_window, stop_on_deadlock=stop_on_deadlock, sink=sink)
     every = scene_every(scenario.dt)
     steppers = {int(a.id): AgentStepper(build_agent_core(scenario, a, lattice=lattice, corridors=corridors,
                                                          clearance=clearance, config=cfg),

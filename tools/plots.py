@@ -113,6 +113,48 @@ def run_figure(mcap: Path | str, out: Path | str) -> Path:
                              collided=collided, arrived=arrived)
 
 
+def why_figure(mcap: Path | str, out: Path | str) -> Path:
+    """The robots that did not arrive, on the map at the end of the run: each with what it waits for, an arrow
+    to every robot it waits on (red along a wait-for cycle), the corridors as recorded."""
+    import json
+
+    from shapely.geometry import Polygon
+
+    from voronav.tools.explain import explain
+    from voronav.tools.runfile import load_run
+
+    run = load_run(mcap)
+    sc = run.scenario
+    ex = explain(run)
+    fig, ax = _map_figure(sc.world)
+    draw_map(ax, sc.world, ())
+    for c in json.loads(run.config.get("corridors", "[]")):
+        poly = Polygon(c["polygon"])
+        ax.add_patch(MplPolygon(list(poly.exterior.coords), closed=True, facecolor=CORRIDOR_COLOUR, alpha=0.45,
+                                edgecolor="#b36b00", linewidth=0.6))
+        ax.text(poly.centroid.x, poly.centroid.y, f"C{c['id']}", ha="center", va="center", fontsize=6)
+    row = {int(r): i for i, r in enumerate(run.ids)}
+    fx, fy = run.states["x"][-1], run.states["y"][-1]
+    arrived = run.states["arrived"][-1]
+    for i in range(len(run.ids)):
+        ax.add_patch(Circle((fx[i], fy[i]), sc.robot.radius, facecolor="#cfe8cf" if arrived[i] else "#eeeeee",
+                            edgecolor="#888888", linewidth=0.4))
+    on_cycle = {(c[k], c[(k + 1) % len(c)]) for c in ex.cycles for k in range(len(c))}
+    for s in ex.stuck:
+        ax.add_patch(Circle((s.x, s.y), sc.robot.radius, facecolor="#ff9999", edgecolor="red", linewidth=1.0))
+        ax.text(s.x, s.y + sc.robot.radius + 0.15, f"{s.robot}:{s.wait.name.lower()}", ha="center", fontsize=6)
+        for o in s.wait_on:
+            if o in row and o != s.robot:
+                j = row[o]
+                red = (s.robot, o) in on_cycle
+                ax.annotate("", xy=(fx[j], fy[j]), xytext=(s.x, s.y),
+                            arrowprops=dict(arrowstyle="->", color="red" if red else "#444444",
+                                            linewidth=1.2 if red else 0.7))
+    title = (f"{sc.name} · {run.config.get('variant', '?')} · {len(ex.stuck)} of {len(run.ids)} did not arrive · "
+             f"{len(ex.cycles)} wait-for cycles · end: {ex.end_reason}")
+    return _save(fig, ax, title, Path(out))
+
+
 SWEEP_PANELS = (("success_rate", "success rate"), ("collided_fraction", "collided fraction"),
                 ("deadlocked_fraction", "deadlocked fraction"))
 

@@ -152,7 +152,7 @@ def _decoder(encoding: str):
 
 
 STEP_KEYS = ("robot", "tick", "t", "v", "omega", "remaining", "cost_to_go", "tick_ms", "replans", "status",
-             "neighbours", "path_id", "requests", "costs")
+             "neighbours", "path_id", "requests", "costs", "wait", "wait_on", "wait_corridor")
 _OLD_UNREACHABLE = 1e9  # what recordings before None-for-none wrote for a candidate with no path
 
 
@@ -173,7 +173,8 @@ def _canonical_steps(steps: list[dict]) -> list[dict]:
         if costs and not isinstance(costs[0], dict):  # an older recording's plain list
             costs = [{"candidate": k, "cost": c} for k, c in enumerate(costs) if c is not None and c < _OLD_UNREACHABLE]
         row = {k: s.get(k) for k in STEP_KEYS}
-        row.update(remaining=remaining, cost_to_go=last.get(s["robot"]), costs=costs)
+        row.update(remaining=remaining, cost_to_go=last.get(s["robot"]), costs=costs, wait=s.get("wait", 0),
+                   wait_on=s.get("wait_on") or [])
         out.append(row)
     return out
 

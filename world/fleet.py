@@ -14,13 +14,14 @@ Per tick k (t = k dt):
    do not depend on who answered first), integrates the commands and observes the metrics. A robot that did not
    answer keeps its last command (real-time mode).
 
-The run ends when every robot has arrived (or died), at the time limit, or once every robot still on its way is
-stalled.
+The run ends when every robot has arrived (or died), at the time limit, or early on a proven deadlock (see
+:class:`DeadlockProof`): a robot that has stalled for a while may still get through once what blocks it leaves,
+so stalling alone never ends a run.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -47,6 +48,9 @@ from voronav.world.scenario import Scenario
 from voronav.world.sim import Event, StallDetector, WorldState, world_from_scenario
 
 SERVICE = -1  # the reservation service's address on the reservation channel
+DEADLOCK_WINDOW = 60.0  # s of standstill before a deadlock counts as proven (longer than the agents' timers that
+# could still change something: yield and retry times, a booking lapsing for lack of progress)
+STILL = 0.05  # m: a robot that moved less than this over the window stood still
 STALL_WINDOW = 30.0  # s: a robot whose cost-to-go has not dropped for this long is stalled (see StallDetector)
 
 
@@ -85,7 +89,7 @@ class FleetSim:
     """The world core of a run (see the module docstring)."""
 
     def __init__(self, scenario: Scenario, *, cell_size: float | None = None, stall_window: float = STALL_WINDOW,
-                 stop_when_stalled: bool = True, sink: Sink | None = None) -> None:
+                 stop_on_deadlock: bool = True, sink: Sink | None = None) -> None:
         self.scenario = scenario
         self.world, self.state = world_from_scenario(scenario)
         self.initial_state = self.state
@@ -99,7 +103,8 @@ class FleetSim:
         self.metrics = MetricsRecorder()
         self.metrics.observe(self.state)
         self.stall = StallDetector(window=stall_window)
-        self.stop_when_stalled = stop_when_stalled
+        self.stop_on_deadlock = stop_on_deadlock
+        self.proof = DeadlockProof(self.ids)
         self.stalled = np.zeros(len(self.ids), bool)
         self.remaining = np.full(len(self.ids), np.nan)
         self.last_command: dict[int, tuple[float, float]] = {}
@@ -221,12 +226,14 @@ class FleetSim:
                 self.remaining[row] = step.remaining
             self.counters.replans[rid] = step.replans
             self.counters.tick_ms.append(step.tick_ms)
+            self.proof.report(rid, step.wait, step.wait_on)
         self.state, events = self.world.step(state, commands)
         self.metrics.observe(self.state, events)
         if (k + 1) % self.per_second == 0 or self.state.arrived.all():
             rem = np.where(self.state.arrived, 0.0, self.remaining)
             self.stalled = self.stall.update(self.state.t, rem, self.state.arrived)
             events = events + self.stall.events(self.state.t, self.ids)
+            self.proof.observe(self.state)
         self.events.extend(events)
         if self.sink is not None and self._deliveries is not None:
             self.sink.on_tick(self, self._deliveries, steps, events)
@@ -265,8 +272,8 @@ class FleetSim:
             self.end_reason = EndReason.ALL_ARRIVED
         elif finished.all():
             self.end_reason = EndReason.ARRIVED_OR_DIED
-        elif self.stop_when_stalled and np.all(finished | self.stalled):
-            self.end_reason = EndReason.ALL_STALLED
+        elif self.stop_on_deadlock and self.proof.proven:
+            self.end_reason = EndReason.DEADLOCK
         elif self.k >= self.n_ticks:
             self.end_reason = EndReason.TIME_LIMIT
 
@@ -285,6 +292,51 @@ class FleetSim:
         """The run's metrics."""
         return self.metrics.finish(self.state, self.stalled,
                                    {**self.counter_dict(), "tick_ms": self.counters.tick_ms}, wall_time)
+
+
+class DeadlockProof:
+    """When a run may stop before its time limit although robots are still on their way: only when it is
+    proven that none of them will move again. That is the case when, for ``window`` seconds, no robot on its
+    way has moved more than ``still`` metres, and every one of them says it waits (its step's ``wait``) on
+    other robots — each of which is itself on its way and standing still, or parked for good (arrived or
+    dead) — never on a timer alone (a request nobody has answered yet) and never on nothing (a robot free to
+    go that stands still, e.g. turning in place, will move). The waits then form cycles or end at parked
+    robots, and nothing that could release them is under way."""
+
+    def __init__(self, ids, *, window: float = DEADLOCK_WINDOW, still: float = STILL) -> None:
+        self.ids = [int(r) for r in ids]
+        self.window = window
+        self.still = still
+        self.waits: dict[int, tuple[int, tuple[int, ...]]] = {}  # robot -> (WaitKind, robots) of its last step
+        self._history: deque[tuple[float, np.ndarray]] = deque()  # (t, positions) once per simulated second
+        self.proven = False
+        self.why: str = ""
+
+    def report(self, robot: int, wait: int, on: list[int]) -> None:
+        self.waits[int(robot)] = (int(wait), tuple(int(r) for r in on))
+
+    def observe(self, state: WorldState) -> None:
+        """Once per simulated second: does the proof hold now?"""
+        pos = state.positions.copy()
+        self._history.append((float(state.t), pos))
+        while len(self._history) >= 2 and self._history[1][0] <= state.t - self.window:
+            self._history.popleft()
+        t0, first = self._history[0]
+        on_way = state.alive & ~state.arrived & ~state.collided
+        if state.t - t0 < self.window - 1e-9 or not on_way.any():
+            return
+        moved = max(float(np.max(np.hypot(*(p - first).T)[on_way])) for _, p in self._history)
+        if moved >= self.still:
+            return
+        waiting = {int(state.ids[i]) for i in np.flatnonzero(on_way)}
+        parked = {int(state.ids[i]) for i in np.flatnonzero(~on_way)}
+        for rid in sorted(waiting):
+            kind, on = self.waits.get(rid, (0, ()))
+            if kind == 0 or not on or not all(o in waiting or o in parked for o in on):
+                return
+        self.proven = True
+        self.why = (f"no robot on its way moved {self.still:g} m in {self.window:g} s and each of the "
+                    f"{len(waiting)} waits on another (robots {sorted(waiting)[:10]})")
 
 
 def state_arrays(state: WorldState) -> dict[str, list]:

@@ -18,7 +18,7 @@ import msgpack
 
 from voronav.world.errors import VoronavError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: optional fields (None), corridor states as messages, wait reports
 
 
 # ------------------------------------------------------------------------------------------- vocabularies
@@ -52,7 +52,7 @@ class EndReason(StrEnum):
 
     ALL_ARRIVED = "all arrived"
     ARRIVED_OR_DIED = "every robot arrived or died"
-    ALL_STALLED = "every robot still on its way is stalled"
+    DEADLOCK = "proven deadlock"  # nothing moved for a long while and every robot left waits on another
     TIME_LIMIT = "time limit"
     INTERRUPTED = "interrupted"  # stopped from outside (Ctrl-C, SIGTERM)
 
@@ -65,6 +65,17 @@ class RobotStatus(IntEnum):
     ARRIVED = 1
     WAITING = 2
     STOPPED = 3
+
+
+class WaitKind(IntEnum):
+    """What a robot that is not driving freely waits for (its step's ``wait``; the deadlock explainer and the
+    world's stop rule read it)."""
+
+    NONE = 0  # driving: nothing holds it back (or it has arrived)
+    CELL = 1  # its Buffered Voronoi Cell ends before the path goes on: the neighbours ``wait_on`` are in the way
+    QUEUE = 2  # the mouth queue of corridor ``wait_corridor``: it gives way to ``wait_on``, nearer the entry
+    CORRIDOR = 3  # the stop point of corridor ``wait_corridor``: no grant yet (held by ``wait_on``, or unanswered)
+    BLOCKED = 4  # every route is blocked: it waits for corridor ``wait_corridor`` held by ``wait_on``
 
 
 # reservation operations and reply statuses
@@ -190,7 +201,8 @@ class StepReply:
     ``neighbours`` how many robots it currently knows of (heard recently, within its sensing radius); ``path``
     is its chosen path as [x, y] points, sent only when ``path_id`` changed;
     ``bvc`` its Buffered Voronoi Cell polygon ([] when it has none); ``costs`` the congestion costs of its last
-    replanning (None for a candidate with no path); ``tick_ms`` its compute time for this tick.
+    replanning (None for a candidate with no path); ``tick_ms`` its compute time for this tick; ``wait`` what
+    holds it back (a :class:`WaitKind`), on which robots and which corridor.
     """
 
     TAG: ClassVar[str] = "step"
@@ -210,6 +222,9 @@ class StepReply:
     path: list[list[float]]
     bvc: list[list[float]]
     costs: list[float | None]
+    wait: int = WaitKind.NONE
+    wait_on: list[int] = dataclasses.field(default_factory=list)
+    wait_corridor: int | None = None
 
 
 @dataclass(frozen=True)

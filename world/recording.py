@@ -183,6 +183,10 @@ def step_dict(s: StepReply, cost_to_go: float | None) -> dict:
            "replans": s.replans, "status": s.status, "neighbours": s.neighbours, "path_id": s.path_id,
            "requests": len(s.requests),
            "costs": [{"candidate": i, "cost": c} for i, c in enumerate(s.costs) if c is not None]}
+    out["wait"] = s.wait
+    out["wait_on"] = s.wait_on
+    if s.wait_corridor is not None:
+        out["wait_corridor"] = s.wait_corridor
     if s.remaining is not None:
         out["remaining"] = s.remaining
     if cost_to_go is not None:

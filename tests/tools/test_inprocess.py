@@ -80,3 +80,54 @@ def test_independent_variant_ignores_neighbours():
     m = run_inprocess(sc, variant="independent").metrics
     assert m.collided == 2 and m.bookings_granted == 0 and m.replans == 0
     assert math.isclose(m.success_rate, 0.0)
+
+
+# ------------------------------------------------------------------------------------------- the stop rule
+def test_a_run_is_not_ended_by_stalling_alone():
+    """Two robots head-on in a 1.4 m passage: one waits a long while (stalled, by the old rule's measure) and
+    then gets through; the run goes on until both arrive instead of ending when both had stalled."""
+    from pathlib import Path
+
+    sc = load_scenario(str(Path(__file__).resolve().parents[1] / "data" / "passage_1_4.toml"))
+    result = run_inprocess(sc)
+    assert result.end_reason == "all arrived" and result.metrics.arrived == 2 and result.metrics.collided == 0
+
+
+def _still_state(sc, t, positions, arrived=None):
+    from dataclasses import replace as dreplace
+
+    from voronav.world.sim import world_from_scenario
+
+    _, st = world_from_scenario(sc)
+    arr = np.zeros(len(sc.agents), bool) if arrived is None else np.asarray(arrived)
+    return dreplace(st, t=float(t), x=np.asarray(positions)[:, 0].copy(), y=np.asarray(positions)[:, 1].copy(),
+                    arrived=arr)
+
+
+def test_a_deadlock_is_proven_only_by_a_long_standstill_of_robots_that_all_wait_on_each_other():
+    from voronav.world.fleet import DeadlockProof
+    from voronav.world.messages import WaitKind
+
+    sc = load_scenario("env1", agents=3)
+    pos = np.array([[5.0, 5.0], [6.0, 5.0], [7.0, 5.0]])
+
+    def run(waits, *, move=None, arrived=None, seconds=61):
+        proof = DeadlockProof(sc_ids, window=60.0)
+        for rid, (kind, on) in waits.items():
+            proof.report(rid, kind, on)
+        for t in range(seconds + 1):
+            p = pos.copy()
+            if move is not None and t == move:
+                p[0, 0] += 0.2
+            proof.observe(_still_state(sc, t, p, arrived))
+        return proof.proven
+
+    sc_ids = [a.id for a in sc.agents]
+    cycle = {0: (WaitKind.CELL, [1]), 1: (WaitKind.QUEUE, [2]), 2: (WaitKind.BLOCKED, [0])}
+    assert run(cycle)  # a cycle, nothing moved for 60 s
+    assert not run(cycle, seconds=50)  # not long enough
+    assert not run(cycle, move=30)  # something moved within the window
+    assert not run({**cycle, 2: (WaitKind.NONE, [])})  # robot 2 is free to go
+    assert not run({**cycle, 2: (WaitKind.CORRIDOR, [])})  # robot 2 waits for an answer: a timer
+    assert run({0: (WaitKind.CELL, [2]), 1: (WaitKind.CELL, [2]), 2: (WaitKind.NONE, [])},
+               arrived=[False, False, True])  # waiting on a robot parked at its goal

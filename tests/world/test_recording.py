@@ -343,14 +343,23 @@ def test_old_and_new_layouts_load_the_same(room, tmp_path):
     assert channels["/agent/step"].message_encoding == channels["/world/events"].message_encoding == "msgpack"
     assert not any(robot_of_topic(t) for t in channels)
     a, b = load_run(room), load_run(old)
-    assert a.steps == b.steps and a.events == b.events and a.paths == b.paths
+    waits = ("wait", "wait_on", "wait_corridor")  # older recordings have no wait reports: empty there
+
+    def unwaited(steps):
+        return [{k: v for k, v in s.items() if k not in waits} for s in steps]
+
+    assert unwaited(a.steps) == unwaited(b.steps) and a.events == b.events and a.paths == b.paths
+    assert all(s["wait"] == 0 and s["wait_on"] == [] and s["wait_corridor"] is None for s in b.steps)
+    assert any(s["wait"] != 0 for s in a.steps)
     assert np.array_equal(a.ticks, b.ticks) and np.array_equal(a.poses, b.poses)
     assert all(np.array_equal(a.states[k], b.states[k], equal_nan=True) for k in a.states)
     assert a.summary == b.summary and a.config == b.config
-    for name in ("steps", "events", "poses", "bookings"):
+    for name in ("events", "poses", "bookings"):
         assert table(a, name) == table(b, name)
+    assert unwaited(table(a, "steps")) == unwaited(table(b, "steps"))
     assert list(table(b, "steps")[0]) == ["robot", "tick", "t", "v", "omega", "remaining", "cost_to_go",
-                                          "tick_ms", "replans", "status", "neighbours", "path_id", "requests"]
+                                          "tick_ms", "replans", "status", "neighbours", "path_id", "requests",
+                                          *waits]
     assert recompute_metrics(a).to_dict() == recompute_metrics(b).to_dict()
 
 
@@ -369,4 +378,7 @@ def test_report_reads_old_and_new_layouts(room, tmp_path):
     assert new_doc == old_doc and new_doc["arrived"] == 4
     rows = list(csv.DictReader(_report(old, "--csv", "steps").splitlines()))
     assert rows and "cost_to_go" in rows[0]
-    assert rows == list(csv.DictReader(_report(room, "--csv", "steps").splitlines()))
+    new_rows = list(csv.DictReader(_report(room, "--csv", "steps").splitlines()))
+    waits = ("wait", "wait_on", "wait_corridor")
+    assert [{k: v for k, v in r.items() if k not in waits} for r in rows] == \
+        [{k: v for k, v in r.items() if k not in waits} for r in new_rows]
