@@ -86,7 +86,7 @@ def _where(x: float, y: float, goal: tuple[float, float], corridors) -> str:
         if poly.covers(p):
             return f"in corridor C{cid}"
     best = None
-    for cid, poly, ends in corridors:
+    for cid, _poly, ends in corridors:
         d = min(float(np.hypot(x - e[0], y - e[1])) for e in ends)
         if d <= MOUTH and (best is None or d < best[0]):
             best = (d, cid)
