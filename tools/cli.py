@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from voronav.tools.mapbench import add_maps_parser
 from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT, WORLD_WAIT
 from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.messages import EndReason, RunMode, Variant
@@ -751,6 +752,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "machine's available memory falls below this (default 1024; 0: never)")
     p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p.set_defaults(func=cmd_bench_runtime)
+    add_maps_parser(bench)
     _with_exit_codes(parser)
     return parser
 
