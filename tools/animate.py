@@ -63,7 +63,7 @@ def animate_run(mcap: Path | str, out: Path | str, *, every: float = 0.5, fps: i
         rows.append(len(run.times) - 1)
     bvcs = _bvc_frames(mcap)
     bvc_t = np.array([t for t, _ in bvcs]) if bvcs else np.zeros(0)
-    resv = [(float(r["t"]), {int(c["corridor"]): c for c in r.get("corridors", [])}) for r in run.replies]
+    resv = run.corridor_states()
     resv_t = np.array([t for t, _ in resv]) if resv else np.zeros(0)
 
     xmin, ymin, xmax, ymax = sc.world.bounds

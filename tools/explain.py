@@ -174,7 +174,8 @@ def explain(run: RunData) -> Explanation:
     last_step: dict[int, dict] = {}
     for s in run.steps:
         last_step[int(s["robot"])] = s
-    states = {c["corridor"]: c for c in (run.replies[-1]["corridors"] if run.replies else [])}
+    history = run.corridor_states()
+    states = history[-1][1] if history else {}
     arrived, collided, alive = (run.states[k][-1] for k in ("arrived", "collided", "alive"))
     xs, ys = run.states["x"], run.states["y"]
     stuck = []

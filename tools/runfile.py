@@ -99,6 +99,17 @@ class RunData:
                             "reason": rep["reason"]})
         return out
 
+    def corridor_states(self) -> list[tuple[float, dict[int, dict]]]:
+        """After each reservation batch: (t, every corridor's state so far, by id). Recordings keep only the
+        corridors whose state changed at a batch (older ones kept all of them); this adds them up."""
+        now: dict[int, dict] = {}
+        out = []
+        for rec in self.replies:
+            for c in rec.get("corridors", []):
+                now[int(c["corridor"])] = c
+            out.append((float(rec["t"]), dict(now)))
+        return out
+
     def event_rows(self) -> list[dict]:
         """One row per event: t, kind, robot, other robot (-1), detail."""
         return [{k: e[k] for k in ("t", "kind", "robot", "other", "detail")} for e in self.events]

@@ -227,6 +227,9 @@ class RunRecorder:
         self.corridors = corridors
         self._corridor_dicts = [{"id": c.id, "polygon": list(c.polygon.exterior.coords),
                                  "centreline": [list(p) for p in c.centreline]} for c in corridors]
+        self._corridor_by_id = {d["id"]: d for d in self._corridor_dicts}
+        self._corridor_state: dict[int, dict] = {}  # what the replies topic last recorded of each corridor
+        self._corridor_drawn: dict[int, dict] = {}  # what /scene/corridors last drew of each corridor
         config = {"scenario": json.dumps(scenario_to_dict(scenario)),
                   "corridors": json.dumps([c.to_dict() for c in corridors])}
         config.update({k: str(v) for k, v in (meta or {}).items()})
@@ -314,16 +317,27 @@ class RunRecorder:
     # ------------------------------------------------------------------ the Sink protocol
     def on_service(self, t: float, requests: list[ReservationRequest], result: ReplyBatch) -> None:
         self._msg(REQUESTS, t, {"t": t, "requests": [_fields(r) for r in requests]})
-        corridors = [c.to_dict() for c in result.corridors]
+        # only the corridors whose state changed: a map with hundreds of corridors would otherwise write all of
+        # them at every batch (``RunData.corridor_states`` adds the changes up again)
+        changed = []
+        for c in result.corridors:
+            d = c.to_dict()
+            if self._corridor_state.get(c.corridor) != d:
+                self._corridor_state[c.corridor] = d
+                changed.append(d)
         self._msg(REPLIES, t, {"t": t, "replies": [_fields(r) for r in result.replies],
                                "granted": result.granted, "denied": result.denied, "expired": result.expired,
-                               "corridors": corridors})
-        states = {}
-        for c in corridors:
-            holder = c["holders"][0]["robot"] if c.get("holders") else -1
-            states[int(c["corridor"])] = {"status": c["status"], "direction": c["direction"],
-                                          "holder": holder}
-        self._json(SCENE_CORRIDORS, t, scene.corridors_update(t, self._corridor_dicts, states))
+                               "corridors": changed, "changed_only": True})
+        states, drawn = {}, []
+        for d in changed:
+            holder = d["holders"][0]["robot"] if d.get("holders") else -1
+            state = {"status": d["status"], "direction": d["direction"], "holder": holder}
+            if self._corridor_drawn.get(d["corridor"]) != state:  # the picture changes: redraw this one
+                self._corridor_drawn[d["corridor"]] = state
+                states[int(d["corridor"])] = state
+                drawn.append(self._corridor_by_id[int(d["corridor"])])
+        if drawn:
+            self._json(SCENE_CORRIDORS, t, scene.corridors_update(t, drawn, states))
 
     def on_tick(self, fleet: FleetSim, deliveries: Deliveries, steps: Mapping[int, StepReply],
                 events: list[Event]) -> None:
