@@ -45,6 +45,28 @@ class CorridorParams:
     block_margin: float = 1.0  # a denied corridor stays blocked until the holder's "until" plus this
     exit_clearance: float = 1.0  # keep a booking until this far out of the corridor, clear of its mouth (m)
     error_block: float = 2.0  # an ERROR reply (e.g. the service unreachable) blocks the corridor this long (s)
+    # A holder that gets no nearer the entry for ``lapse_after`` s of its slot (boxed in at the mouth) gives its
+    # booking up and leaves the corridor to the other direction for ``handover`` s before it books again
+    lapse_after: float = 40.0
+    lapse_progress: float = 0.2  # m nearer the entry that counts as progress
+    handover: float = 15.0
+    chain_gap: float = 1.0  # m: corridors closer than this along the path are one chain (no room to wait between)
+
+
+ALONG = 1.0  # m along a corridor's axis that make a pass through it a passage (see path_crossings)
+
+
+def corridor_chains(path: Path, crossings: list[Crossing], gap: float) -> list[list[Crossing]]:
+    """The crossings a path travels along, grouped into chains: consecutive ones with at most ``gap`` metres of
+    path between one's exit and the next one's entry (adjoining aisle segments, a door right after a corridor).
+    A robot cannot wait between the corridors of a chain, so a chain is booked and entered as one."""
+    chains: list[list[Crossing]] = []
+    for cr in (c for c in crossings if c.along):
+        if chains and path.s[cr.entry_index] - path.s[chains[-1][-1].exit_index] <= gap:
+            chains[-1].append(cr)
+        else:
+            chains.append([cr])
+    return chains
 
 
 @dataclass(frozen=True)
@@ -55,6 +77,7 @@ class Crossing:
     direction: int
     entry_index: int
     exit_index: int
+    along: bool = True  # the path travels along the corridor; False: it only cuts across its junction area
 
 
 class BookingState(StrEnum):
@@ -76,6 +99,8 @@ class _Booking:
     end: float
     entered: bool = False
     granted_end: float | None = None  # end of the lease last granted (kept while an extension is pending)
+    nearest: float = float("inf")  # the nearest the robot has come to the entry (m along its path) ...
+    progress_at: float = 0.0  # ... and when it last came nearer by ``lapse_progress``
 
 
 @dataclass
@@ -88,7 +113,9 @@ class ClientOutput:
 
 
 def path_crossings(path: Path, corridors: tuple[Corridor, ...], start_index: int = 0) -> list[Crossing]:
-    """The corridors the path passes through from ``start_index`` on, in order, with their direction."""
+    """The corridors the path passes through from ``start_index`` on, in order, with their direction. A pass
+    that moves less than half the corridor's length (at most ``ALONG`` m) along its axis only cuts across the
+    corridor's end (a junction it shares with the corridor the path does travel): ``along`` False."""
     out: list[Crossing] = []
     xs, ys = path.x[start_index:], path.y[start_index:]
     if xs.size == 0:
@@ -102,7 +129,8 @@ def path_crossings(path: Path, corridors: tuple[Corridor, ...], start_index: int
         for a, b in zip(edges[::2], edges[1::2]):
             entry, exit_ = start_index + int(a), start_index + int(b) - 1
             along = (path.x[exit_] - path.x[entry]) * axis[0] + (path.y[exit_] - path.y[entry]) * axis[1]
-            out.append(Crossing(c.id, FORWARD if along >= 0 else BACKWARD, entry, exit_))
+            travels = abs(along) / max(float(np.hypot(*axis)), 1e-9) >= min(0.5 * c.length, ALONG)
+            out.append(Crossing(c.id, FORWARD if along >= 0 else BACKWARD, entry, exit_, travels))
     out.sort(key=lambda cr: cr.entry_index)
     return out
 
@@ -117,12 +145,15 @@ class CorridorClient:
         self.bookings: dict[int, _Booking] = {}
         self.blocked_until: dict[int, float] = {}  # Case 3: corridor -> time it stops being an obstacle
         self.blocked_by: dict[int, int | None] = {}  # ... and the robot holding it (None: an ERROR reply)
+        self.handing_over: dict[int, float] = {}  # corridor -> until when this robot leaves it to the others
+        self.lapses = 0
         self.denials = 0
         self.grants = 0
         self._seq = 0
         self._now = 0.0
         self._xy = (float("nan"), float("nan"))
         self._crossings_for: tuple[int, list[Crossing]] | None = None
+        self._chains_for: tuple[int, list[list[Crossing]]] | None = None
 
     # ------------------------------------------------------------------ helpers
     def _request(self, t: float, op: str, corridor: int, direction: int, start: float, end: float,
@@ -136,6 +167,12 @@ class CorridorClient:
         if self._crossings_for is None or self._crossings_for[0] != path_id:
             self._crossings_for = (path_id, path_crossings(path, tuple(self.corridors.values())))
         return self._crossings_for[1]
+
+    def chains(self, path: Path, path_id: int) -> list[list[Crossing]]:
+        """The path's chains of adjoining corridors (see :func:`corridor_chains`), computed once per path."""
+        if self._chains_for is None or self._chains_for[0] != path_id:
+            self._chains_for = (path_id, corridor_chains(path, self.crossings(path, path_id), self.params.chain_gap))
+        return self._chains_for[1]
 
     def blocked(self) -> tuple[int, ...]:
         """Corridors that are temporary obstacles now (sorted); never the one the robot is inside."""
@@ -160,44 +197,24 @@ class CorridorClient:
             del self.blocked_until[cid]
             self.blocked_by.pop(cid, None)
             out.blocked_changed = True
-        crossings = self.crossings(path, path_id)
+        for cid in [c for c, until in self.handing_over.items() if until <= t]:
+            del self.handing_over[cid]
         wanted: set[int] = set()
-        for cr in crossings:
-            if cr.exit_index < progress:
-                continue  # passed (the exit is handled below)
-            wanted.add(cr.corridor)
-            to_entry = float(path.s[cr.entry_index] - path.s[min(progress, path.s.size - 1)])
-            t_entry = max(0.0, float(path.t[cr.entry_index] - path.t[progress]))
-            t_exit = max(t_entry, float(path.t[cr.exit_index] - path.t[progress]))
-            end = t + t_exit * p.slack + p.margin
-            b = self.bookings.get(cr.corridor)
-            if b is not None and b.state == BookingState.GRANTED and not b.entered and b.end < t:
-                del self.bookings[cr.corridor]  # the lease lapsed before we got there: book again
-                b = None
-            if b is not None and b.direction != cr.direction:
-                out.requests.append(self._request(t, RELEASE, b.corridor, b.direction, t, t))
-                del self.bookings[cr.corridor]
-                b = None
-            if b is None:
-                if to_entry <= p.reserve_distance and cr.corridor not in self.blocked_until:
-                    req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry, end)
-                    self.bookings[cr.corridor] = _Booking(cr.corridor, cr.direction, req.request_id,
-                                                          BookingState.PENDING, t, BOOK, req.start, req.end)
-                    out.requests.append(req)
-            elif b.state == BookingState.PENDING and t - b.sent_at >= p.retry_after:
-                # the same id again: the service answers a repeated id with its first answer
-                out.requests.append(self._request(t, b.op, b.corridor, b.direction, b.start, b.end, b.request_id))
-                b.sent_at = t
-            elif b.state == BookingState.GRANTED and b.end - t <= p.renew_before and t - b.sent_at >= p.retry_after:
-                req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(end, t + p.margin))
-                b.state, b.request_id, b.sent_at, b.op, b.end = BookingState.PENDING, req.request_id, t, EXTEND, req.end
-                b.entered = b.entered or self.corridors[b.corridor].contains(*xy)
-                out.requests.append(req)
-            if out.stop_index is None and not self.holds(cr.corridor):
-                inside_now = self.corridors[cr.corridor].contains(*xy)
-                if not inside_now and not (b is not None and b.entered):
-                    limit = path.s[cr.entry_index] - p.standoff
-                    out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))
+        here = path.s[min(progress, path.s.size - 1)]
+        for chain in self.chains(path, path_id):
+            live = [cr for cr in chain if cr.exit_index >= progress]  # the rest are passed (handled below)
+            if not live:
+                continue
+            # a chain is booked as one: every corridor of it once its first entry is near
+            to_chain = float(path.s[live[0].entry_index] - here)
+            for cr in live:
+                wanted.add(cr.corridor)
+                self._book_crossing(t, path, progress, xy, cr, to_chain, out)
+            in_chain = any(self.corridors[cr.corridor].contains(*xy) or
+                           (cr.corridor in self.bookings and self.bookings[cr.corridor].entered) for cr in live)
+            if out.stop_index is None and not in_chain and not all(self.holds(cr.corridor) for cr in live):
+                limit = path.s[live[0].entry_index] - p.standoff
+                out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))
         # release bookings this path no longer needs: exited, or replanned elsewhere
         for cid, b in list(self.bookings.items()):
             corridor = self.corridors[cid]
@@ -210,11 +227,56 @@ class CorridorClient:
                 del self.bookings[cid]
         return out
 
+    def _book_crossing(self, t: float, path: Path, progress: int, xy: tuple[float, float], cr: Crossing,
+                       to_chain: float, out: ClientOutput) -> None:
+        """Book, resend, extend, hand over or re-book one corridor of a chain (see :meth:`update`)."""
+        p = self.params
+        to_entry = float(path.s[cr.entry_index] - path.s[min(progress, path.s.size - 1)])
+        t_entry = max(0.0, float(path.t[cr.entry_index] - path.t[progress]))
+        t_exit = max(t_entry, float(path.t[cr.exit_index] - path.t[progress]))
+        end = t + t_exit * p.slack + p.margin
+        b = self.bookings.get(cr.corridor)
+        if b is not None and b.state == BookingState.GRANTED and not b.entered and b.end < t:
+            del self.bookings[cr.corridor]  # the lease lapsed before we got there: book again
+            b = None
+        if b is not None and b.direction != cr.direction:
+            out.requests.append(self._request(t, RELEASE, b.corridor, b.direction, t, t))
+            del self.bookings[cr.corridor]
+            b = None
+        if b is not None and b.state == BookingState.GRANTED and not b.entered:
+            if to_entry < b.nearest - p.lapse_progress or t < b.start:  # nearer, or its slot not begun
+                b.nearest, b.progress_at = min(to_entry, b.nearest), t
+            elif t - b.progress_at > p.lapse_after:
+                # boxed in before the entry: hand the corridor over instead of holding it for nothing
+                out.requests.append(self._request(t, RELEASE, b.corridor, b.direction, t, t))
+                del self.bookings[cr.corridor]
+                self.handing_over[cr.corridor] = t + p.handover
+                self.lapses += 1
+                b = None
+        if b is None:
+            if to_chain <= p.reserve_distance and cr.corridor not in self.blocked_until \
+                    and cr.corridor not in self.handing_over:
+                req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry, end)
+                self.bookings[cr.corridor] = _Booking(cr.corridor, cr.direction, req.request_id,
+                                                      BookingState.PENDING, t, BOOK, req.start, req.end)
+                out.requests.append(req)
+        elif b.state == BookingState.PENDING and t - b.sent_at >= p.retry_after:
+            # the same id again: the service answers a repeated id with its first answer
+            out.requests.append(self._request(t, b.op, b.corridor, b.direction, b.start, b.end, b.request_id))
+            b.sent_at = t
+        elif b.state == BookingState.GRANTED and b.end - t <= p.renew_before and t - b.sent_at >= p.retry_after:
+            req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(end, t + p.margin))
+            b.state, b.request_id, b.sent_at, b.op, b.end = BookingState.PENDING, req.request_id, t, EXTEND, req.end
+            b.entered = b.entered or self.corridors[b.corridor].contains(*xy)
+            out.requests.append(req)
+
     def _on_reply(self, t: float, rep: ReservationReply, out: ClientOutput) -> None:
         b = self.bookings.get(rep.corridor)
         if b is None or rep.request_id != b.request_id:
             return  # a stale answer (a released booking, a resent request already answered)
         if rep.status == GRANTED:
+            if b.granted_end is None:  # a first grant: progress towards the entry is measured from now
+                b.progress_at = t
             b.state, b.start, b.end, b.granted_end = BookingState.GRANTED, rep.start, rep.end, rep.end
             self.grants += 1
         elif b.op == EXTEND and b.granted_end is not None:

@@ -33,6 +33,7 @@ class GateParams:
     wait_offset: float = 1.2  # waiting inside the stop point: stand this far beside it instead (m)
     wait_clearance: float = 0.15  # the spot beside it must be this clear of walls, over the radius (m)
     wait_heading_samples: int = 5  # path samples either side of the stop point that give the path's direction
+    queue_patience: float = 10.0  # s: a robot ahead that has stood this long is boxed in, not queued: go on
 
 
 @dataclass(frozen=True)
@@ -79,8 +80,9 @@ class CorridorGate:
         return self.client.release_all(t)
 
     def blocked_polygons(self) -> tuple:
-        """Corridors reserved the other way (Case 3): temporary obstacles of the goal field."""
-        return tuple(self.by_id[c].polygon for c in self.client.blocked())
+        """Corridors reserved the other way (Case 3): temporary obstacles of the goal field (their bodies: the
+        junctions they share with other corridors stay open)."""
+        return tuple(self.by_id[c].body for c in self.client.blocked())
 
     def blocks_now(self) -> bool:
         """True while some corridor is a temporary obstacle."""
@@ -95,7 +97,7 @@ class CorridorGate:
     def next_corridor(self, tracker: PathTracker) -> int | None:
         """The next corridor the path enters ahead of the robot (None when there is none)."""
         for cr in self.client.crossings(tracker.path, tracker.path_id):
-            if cr.exit_index >= tracker.progress:
+            if cr.along and cr.exit_index >= tracker.progress:
                 return cr.corridor
         return None
 
@@ -116,7 +118,8 @@ class CorridorGate:
         corridor are in the zone too, so the crowd waiting to go in leaves them a lane."""
         p = self.params
         path = tracker.path
-        nxt = [cr for cr in self.client.crossings(path, tracker.path_id) if cr.entry_index > tracker.progress
+        nxt = [cr for cr in self.client.crossings(path, tracker.path_id)
+               if cr.along and cr.entry_index > tracker.progress
                and not self.by_id[cr.corridor].contains(float(pose[0]), float(pose[1]))]
         if not nxt or not len(nb):
             return GateDecision(stop_index)
@@ -128,6 +131,8 @@ class CorridorGate:
             return GateDecision(stop_index)
         d = np.hypot(nb.p[:, 0] - e[0], nb.p[:, 1] - e[1])
         moving = nb.status == DRIVING
+        if nb.still is not None:
+            moving = moving & (nb.still < p.queue_patience)
         # a strict order (distance to the entry, then id) so that exactly one robot in the zone drives
         ahead = moving & (d < zone) & ((d < d_me) | ((d == d_me) & (nb.ids < self.robot)))
         if not np.any(ahead):

@@ -18,7 +18,7 @@ from shapely.geometry import Point
 from voronav.agent.congestion import CongestionParams, choose, congestion_terms, positions_at, sample_times
 from voronav.agent.lattice import Lattice
 from voronav.agent.neighbours import Neighbours
-from voronav.agent.planner import CostToGo, Planner
+from voronav.agent.planner import SHARED_FIELDS, CostToGo, Planner
 from voronav.agent.tracker import PathTracker
 from voronav.world.errors import PlanningError
 
@@ -33,7 +33,6 @@ class NavigatorParams:
     obstacle_clear: float = 0.1  # a parked robot's obstacle ends this far short of the robot itself (m) ...
     obstacle_min: float = 0.05  # ... and is never smaller than this (m)
     obstacle_resolution: int = 12  # segments per quarter circle of its disk
-    planner_cache: int = 4  # goal fields kept per robot (per set of temporary obstacles)
 
 
 class Navigator:
@@ -49,7 +48,7 @@ class Navigator:
         self.goal_tolerance = goal_tolerance
         self.params = params or NavigatorParams()
         self.congestion = congestion or CongestionParams()
-        self.planner = Planner(lattice, cache_size=self.params.planner_cache)
+        self.planner = Planner(lattice, cache=SHARED_FIELDS)
         self.base_field: CostToGo = self.planner.cost_to_go(goal, tolerance=self.goal_tolerance)
         self.field: CostToGo = self.base_field
         self.waiting = False  # every route blocked: waiting clear of the entry for a corridor to free up

@@ -14,6 +14,8 @@ import numpy as np
 
 from voronav.world.messages import ARRIVED, DRIVING, STOPPED, Beacon
 
+STILL = 0.05  # m: a neighbour whose beacons stay within this of where it last moved to stands still
+
 
 @dataclass(frozen=True)
 class Neighbours:
@@ -26,6 +28,7 @@ class Neighbours:
     status: np.ndarray  # (k,) RobotStatus values, int64
     speed: np.ndarray  # (k,) |v| when the beacon was sent
     age: np.ndarray  # (k,) s since the beacon was sent
+    still: np.ndarray | None = None  # (k,) s it has stood (within STILL m) by its beacons; None: not tracked
 
     @staticmethod
     def empty() -> Neighbours:
@@ -57,6 +60,7 @@ class NeighbourMemory:
         self.timeout = timeout  # forget a robot not heard from for this long (s)
         self.sensing_radius = sensing_radius
         self.beacons: dict[int, Beacon] = {}
+        self._anchor: dict[int, tuple[float, float, float]] = {}  # robot -> (x, y, t) where it last moved to
 
     def hear(self, beacons) -> None:
         """Keep the newest beacon of each sender (a delayed older one never replaces a newer)."""
@@ -65,6 +69,9 @@ class NeighbourMemory:
                 old = self.beacons.get(b.robot)
                 if old is None or b.t >= old.t:
                     self.beacons[b.robot] = b
+                    ax, ay, _ = self._anchor.get(b.robot, (math.inf, math.inf, b.t))
+                    if math.hypot(b.x - ax, b.y - ay) >= STILL:
+                        self._anchor[b.robot] = (b.x, b.y, b.t)
 
     def around(self, t: float, xy) -> Neighbours:
         """Robots heard within ``timeout`` whose beacon places them within the sensing radius, by id."""
@@ -75,9 +82,9 @@ class NeighbourMemory:
             if math.hypot(b.x - xy[0], b.y - xy[1]) > self.sensing_radius:
                 continue
             rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t, rid,
-                         b.status, abs(b.v)))
+                         b.status, abs(b.v), t - self._anchor[rid][2]))
         if not rows:
             return Neighbours.empty()
         a = np.asarray(rows, dtype=np.float64)
         return Neighbours(a[:, 0:2], a[:, 2:4], a[:, 4], a[:, 6].astype(np.int64), a[:, 7].astype(np.int64),
-                          a[:, 8], a[:, 5])
+                          a[:, 8], a[:, 5], a[:, 9])

@@ -9,6 +9,7 @@ recomputing with the blocked states' edges removed; results are cached per (goal
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -28,12 +29,55 @@ class CostToGo:
 
     goal: tuple[float, float]
     goal_states: np.ndarray
-    cost: np.ndarray  # float64 [n_states], inf where the goal cannot be reached
+    cost: np.ndarray  # float32 [n_states], inf where the goal cannot be reached (s; float32 is ample: 1e-5 s)
     next_state: np.ndarray  # int32 [n_states], -9999 at goal states and unreachable ones
     blocked_key: tuple = ()
 
     def reachable(self, s: int) -> bool:
         return bool(np.isfinite(self.cost[s]))
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.cost.nbytes + self.next_state.nbytes + self.goal_states.nbytes)
+
+
+class FieldCache:
+    """Cost-to-go fields kept for reuse, least recently used first out, within ``max_bytes`` and ``max_items``.
+    One cache can serve every robot of a process (the in-process runner has hundreds): its size is set by
+    memory, not by how many robots share it."""
+
+    def __init__(self, *, max_bytes: int | None = None, max_items: int | None = None) -> None:
+        self.max_bytes = max_bytes
+        self.max_items = max_items
+        self._items: OrderedDict[tuple, CostToGo] = OrderedDict()
+        self.nbytes = 0
+
+    def get(self, key: tuple) -> CostToGo | None:
+        hit = self._items.get(key)
+        if hit is not None:
+            self._items.move_to_end(key)
+        return hit
+
+    def put(self, key: tuple, field: CostToGo) -> None:
+        if key in self._items:
+            return
+        self._items[key] = field
+        self.nbytes += field.nbytes
+        while len(self._items) > 1 and ((self.max_items is not None and len(self._items) > self.max_items) or
+                                        (self.max_bytes is not None and self.nbytes > self.max_bytes)):
+            _, old = self._items.popitem(last=False)
+            self.nbytes -= old.nbytes
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def _shared_budget() -> int:
+    """Bytes the shared field cache may hold: ``$VORONAV_FIELD_CACHE_MB``, else 512 MB."""
+    return int(float(os.environ.get("VORONAV_FIELD_CACHE_MB", "512")) * 2**20)
+
+
+SHARED_FIELDS = FieldCache(max_bytes=_shared_budget())  # the robots of one process share it
 
 
 @dataclass(frozen=True)
@@ -63,10 +107,10 @@ class Path:
 class Planner:
     """Cost-to-go queries and path extraction over one lattice; a small LRU cache of cost-to-go fields."""
 
-    def __init__(self, lattice: Lattice, cache_size: int = 8) -> None:
+    def __init__(self, lattice: Lattice, cache_size: int = 8, *, cache: FieldCache | None = None) -> None:
+        """``cache``: a shared FieldCache (e.g. :data:`SHARED_FIELDS`); else a private one of ``cache_size``."""
         self.lattice = lattice
-        self._cache: OrderedDict[tuple, CostToGo] = OrderedDict()
-        self._cache_size = cache_size
+        self._cache = cache if cache is not None else FieldCache(max_items=cache_size)
         self._pieces = self._build_pieces()
 
     # ---------------------------------------------------------------- cost-to-go
@@ -74,10 +118,10 @@ class Planner:
                    ) -> CostToGo:
         """Backward Dijkstra from the goal's lattice states; ``blocked`` is a tuple of shapely geometries whose
         states are temporary obstacles (no edge enters or leaves them)."""
-        key = (round(goal_xy[0], 6), round(goal_xy[1], 6), tolerance, tuple(g.wkb for g in blocked))
+        blocked_key = tuple(g.wkb for g in blocked)
+        key = (self.lattice.key or id(self.lattice), round(goal_xy[0], 6), round(goal_xy[1], 6), tolerance, blocked_key)
         hit = self._cache.get(key)
         if hit is not None:
-            self._cache.move_to_end(key)
             return hit
         lat = self.lattice
         goals = lat.goal_states(goal_xy[0], goal_xy[1], tolerance)
@@ -85,10 +129,9 @@ class Planner:
             raise PlanningError(f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not on a free lattice point")
         graph = lat.reverse_graph if not blocked else self._masked_reverse(blocked)
         dist, pred, _ = dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
-        ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist, pred.astype(np.int32), key[3])
-        self._cache[key] = ctg
-        if len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
+        ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32),
+                       pred.astype(np.int32), blocked_key)
+        self._cache.put(key, ctg)
         return ctg
 
     def blocked_states(self, blocked: tuple) -> np.ndarray:

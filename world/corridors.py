@@ -103,6 +103,16 @@ class Corridor:
         shapely.prepare(poly)
         return poly
 
+    @cached_property
+    def body(self) -> Polygon:
+        """The corridor without its junction areas: what a robot denied it must keep out of (the junctions stay
+        open for the traffic across them)."""
+        if not self.junctions:
+            return self.polygon
+        rest = self.line.buffer(self.width / 2, cap_style="flat").difference(
+            unary_union([Polygon(j) for j in self.junctions]))
+        return _one_polygon(rest) if not rest.is_empty else self.polygon
+
     @property
     def centre(self) -> tuple[float, float]:
         p = self.line.interpolate(0.5, normalized=True)

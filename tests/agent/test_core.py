@@ -340,3 +340,26 @@ def test_remaining_is_none_off_the_lattice(two_sc):
 def test_config_rejects_an_unknown_variant(two_sc):
     with pytest.raises(ValueError, match="unknown variant"):
         AgentConfig.from_scenario(two_sc, "nope")
+
+
+def test_the_mouth_queue_does_not_wait_on_a_robot_that_has_stood_for_long(two):
+    gate = _gate(two)
+    tr = PathTracker()
+    tr.set_path(_line_path(2.5, 11.5, 2.5, 1.0))
+    k = int(np.argmin(np.abs(tr.path.y - 9.8)))
+    tr.progress = k
+    me = np.array([2.5, tr.path.y[k], -math.pi / 2])
+    ahead = Neighbours.moving([[2.5, 8.5]], [[0.0, 0.0]], [0.3])
+    assert gate.queue(me, ahead, tr, None).stop_index == k  # queued behind it ...
+    boxed = Neighbours(ahead.p, ahead.v, ahead.r, ahead.ids, ahead.status, ahead.speed, ahead.age,
+                       still=np.array([GateParams().queue_patience + 1.0]))
+    assert gate.queue(me, boxed, tr, None).stop_index is None  # ... but not behind one boxed in for long
+
+
+def test_neighbour_memory_knows_how_long_each_has_stood():
+    mem = NeighbourMemory(0, timeout=5.0, sensing_radius=6.0)
+    for t in np.arange(0.0, 3.01, 0.5):
+        x = 1.0 + (0.5 * t if t <= 1.0 else 0.5)  # moves for 1 s, then stands
+        mem.hear([_beacon(4, x, 0.0, t=float(t))])
+    nb = mem.around(3.0, (0.0, 0.0))
+    assert nb.still[0] == pytest.approx(2.0)

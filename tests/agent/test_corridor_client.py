@@ -111,9 +111,20 @@ class ClientAgainstTable(RuleBasedStateMachine):
     @rule(dt=st.sampled_from([0.1, 0.5, 2.0]), lose=st.booleans(), late=st.booleans(),
           speed=st.sampled_from([0.0, 0.5, 1.0]))
     def tick(self, dt, lose, late, speed):
-        """Time passes; the client runs on what arrived; its requests reach the table unless lost; the robot
-        drives as far as the stop point lets it, never faster than the path's v_max (1 m/s)."""
-        self.t = round(self.t + dt, 6)
+        """The robot drives for ``dt`` as far as its last stop point lets it, never faster than the path's v_max
+        (1 m/s); then time is up, the client runs on what arrived, and its requests reach the table unless
+        lost."""
+        was_inside = self.corridor.contains(*self._xy())
+        held = self.client.holds(self.corridor.id)
+        steps = int(round(speed * dt / 0.05))
+        limit = self.path.x.size - 1 if self.stop_index is None else max(self.k, self.stop_index)
+        self.k = min(self.k + steps, limit, self.path.x.size - 1)
+        t_before, self.t = self.t, round(self.t + dt, 6)
+        if self.corridor.contains(*self._xy()) and not was_inside:
+            event("the robot entered the corridor")
+            assert held, "entered the corridor without a grant"
+            b = self.table.booking(self.corridor.id, self.ME)
+            assert b is not None and b.direction == BACKWARD and b.start <= self.t and b.end >= t_before
         replies, self.inbox = (self.inbox, []) if not late else ([], self.inbox)
         out = self.client.update(self.t, self.path, 1, self.k, self._xy(), replies)
         for req in out.requests:
@@ -122,16 +133,6 @@ class ClientAgainstTable(RuleBasedStateMachine):
             if not lose:
                 self.inbox.append(self.table.handle(req, self.t))
         self.stop_index = out.stop_index
-        was_inside = self.corridor.contains(*self._xy())
-        held_before = self.client.holds(self.corridor.id)
-        steps = int(round(speed * dt / 0.05))
-        limit = self.path.x.size - 1 if self.stop_index is None else max(self.k, self.stop_index)
-        self.k = min(self.k + steps, limit, self.path.x.size - 1)
-        if self.corridor.contains(*self._xy()) and not was_inside:
-            event("the robot entered the corridor")
-            assert held_before, "entered the corridor without a grant"
-            b = self.table.booking(self.corridor.id, self.ME)
-            assert b is not None and b.direction == BACKWARD and b.start <= self.t + dt
 
     @rule(direction=st.sampled_from([FORWARD, BACKWARD]), ahead=st.sampled_from([0.0, 3.0]),
           length=st.sampled_from([1.0, 10.0]))
@@ -166,3 +167,103 @@ class ClientAgainstTable(RuleBasedStateMachine):
 
 TestClientAgainstTable = ClientAgainstTable.TestCase
 TestClientAgainstTable.settings = settings(max_examples=200, stateful_step_count=40, deadline=None)
+
+
+# ------------------------------------------------------------------------------------------- boxed-in holders
+def _granted_at_mouth(c, path, t0=0.0):
+    k = int(np.argmin(np.abs(path.y - 9.0)))  # 1 m before the entry
+    (req,) = c.update(t0, path, 1, k, (5.0, 9.0), []).requests
+    long = ReservationReply(req.robot, t0 + 0.5, req.request_id, GRANTED, req.corridor, req.direction, req.start,
+                            req.start + 100.0)  # a long lease: only the lapse can end it here
+    out = c.update(t0 + 0.5, path, 1, k, (5.0, 9.0), [long])
+    assert out.stop_index is None and c.holds(req.corridor)
+    return req, k
+
+
+def test_a_holder_that_gets_no_nearer_the_entry_hands_the_corridor_over():
+    path = _down_path()
+    p = CorridorParams(lapse_after=15.0, handover=15.0)  # shorter than the default, for a short test
+    c = CorridorClient(3, CORRIDORS, p)
+    req, k = _granted_at_mouth(c, path)
+    t = 1.0
+    while t < 15.4:  # boxed in: it stands 1 m before the entry, holding the corridor
+        out = c.update(t, path, 1, k, (5.0, 9.0), [])
+        assert all(r.op != RELEASE for r in out.requests) and c.holds(req.corridor)
+        t = round(t + 0.5, 1)
+    out = c.update(16.5, path, 1, k, (5.0, 9.0), [])  # over 15 s of its slot without getting nearer: given up
+    assert [r.op for r in out.requests] == [RELEASE] and not c.holds(req.corridor) and c.lapses == 1
+    assert out.stop_index is not None  # and it may not go in without a grant
+    assert c.update(25.0, path, 1, k, (5.0, 9.0), []).requests == []  # it leaves the corridor to others ...
+    assert [r.op for r in c.update(32.0, path, 1, k, (5.0, 9.0), []).requests] == [BOOK]  # ... for 15 s
+
+
+def test_a_holder_waiting_for_its_slot_or_driving_in_keeps_it():
+    path = _down_path()
+    c = CorridorClient(3, CORRIDORS, CorridorParams(lapse_after=15.0))
+    k = int(np.argmin(np.abs(path.y - 9.0)))
+    (req,) = c.update(0.0, path, 1, k, (5.0, 9.0), []).requests
+    late = ReservationReply(3, 0.5, req.request_id, GRANTED, req.corridor, req.direction, 30.0, 60.0)
+    c.update(0.5, path, 1, k, (5.0, 9.0), [late])  # granted from t = 30 s on (the other way is busy until then)
+    for t in np.arange(1.0, 40.0, 0.5):  # waits for 29 s, then stands 10 s more: within lapse_after of its slot
+        assert all(r.op != RELEASE for r in c.update(float(t), path, 1, k, (5.0, 9.0), []).requests)
+    assert c.lapses == 0
+    k2 = k
+    for t in np.arange(40.0, 80.0, 1.0):  # creeping on (0.25 m a second): progress, never a lapse
+        k2 = min(k2 + 5, len(path.y) - 1)
+        c.update(float(t), path, 1, k2, (5.0, float(path.y[k2])), [])
+    assert c.lapses == 0
+
+
+# ------------------------------------------------------------------------------------------- chains of corridors
+def _tee_world():
+    """A 1 m aisle y in [5, 6] from x = 2 to 18 with a 1 m stem x in [9.5, 10.5] down to a room below y = 3:
+    three corridors meeting in a T-junction at (10, 5.5)."""
+    return WorldMap((0.0, 0.0, 20.0, 14.0), (box(2, 6, 18, 14), box(2, 3, 9.5, 5), box(10.5, 3, 18, 5)))
+
+
+def _line(points, step=0.05):
+    xs, ys = [points[0][0]], [points[0][1]]
+    for (x0, y0), (x1, y1) in zip(points, points[1:]):
+        n = max(1, int(round(np.hypot(x1 - x0, y1 - y0) / step)))
+        xs += list(np.linspace(x0, x1, n + 1)[1:])
+        ys += list(np.linspace(y0, y1, n + 1)[1:])
+    x, y = np.array(xs), np.array(ys)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    return Path(np.array([0]), x, y, np.zeros_like(x), s, s.copy())
+
+
+def test_a_path_through_a_junction_books_its_chain_as_one_and_ignores_the_branch_it_cuts_across():
+    from voronav.agent.corridor_client import corridor_chains
+
+    cs = detect_corridors(_tee_world(), 0.3)
+    left = next(c for c in cs if c.centre[0] < 9 and c.centre[1] > 5)
+    right = next(c for c in cs if c.centre[0] > 11)
+    stem = next(c for c in cs if c.centre[1] < 5)
+    path = _line([(0.5, 5.5), (19.5, 5.5)])  # straight along the aisle, across the stem's junction end
+    crossings = path_crossings(path, cs)
+    assert {cr.corridor: cr.along for cr in crossings} == {left.id: True, right.id: True, stem.id: False}
+    (chain,) = corridor_chains(path, crossings, 1.0)
+    assert [cr.corridor for cr in chain] == [left.id, right.id]
+    c = CorridorClient(4, cs, CorridorParams(reserve_distance=3.0, standoff=1.0))
+    out = c.update(0.0, path, 1, 0, (0.5, 5.5), [])
+    assert sorted(r.corridor for r in out.requests) == sorted([left.id, right.id])  # both at once, not the stem
+    assert all(r.op == BOOK for r in out.requests)
+    left_req = next(r for r in out.requests if r.corridor == left.id)
+    right_req = next(r for r in out.requests if r.corridor == right.id)
+    out = c.update(0.5, path, 1, 0, (0.5, 5.5), [_reply(left_req, GRANTED, 0.5)])
+    assert out.stop_index is not None and path.x[out.stop_index] < 2.0  # half the chain: it may not go in
+    out = c.update(1.0, path, 1, 0, (0.5, 5.5), [_reply(right_req, GRANTED, 1.0)])
+    assert out.stop_index is None  # the whole chain is its own
+
+
+def test_a_chain_with_a_denied_corridor_is_not_entered():
+    cs = detect_corridors(_tee_world(), 0.3)
+    right = next(c for c in cs if c.centre[0] > 11)
+    path = _line([(0.5, 5.5), (19.5, 5.5)])
+    c = CorridorClient(4, cs, CorridorParams(reserve_distance=3.0, standoff=1.0))
+    reqs = c.update(0.0, path, 1, 0, (0.5, 5.5), []).requests
+    replies = [_reply(r, DENIED if r.corridor == right.id else GRANTED, 0.5, until=30.0, holder=8) for r in reqs]
+    out = c.update(0.5, path, 1, 0, (0.5, 5.5), replies)
+    assert out.blocked_changed and c.blocked() == (right.id,)
+    assert out.stop_index is not None and path.x[out.stop_index] < 2.0  # the first half alone leads nowhere
+    assert c.blocked_by[right.id] == 8

@@ -109,7 +109,8 @@ def test_optimal_cost_matches_backward_dijkstra(queries):
         optimal = float(ctg.cost[start])
         assert math.isfinite(result.cost) == math.isfinite(optimal), (start, goal)
         if math.isfinite(optimal):
-            assert result.cost == pytest.approx(optimal, abs=1e-6), (start, goal)
+            # the field stores float32 (ample: 1e-6 relative); ARA* adds its float64 edge costs
+            assert result.cost == pytest.approx(optimal, rel=1e-6), (start, goal)
         assert result.iterations[-1][0] == 1.0
         assert result.epsilon == 1.0
 
@@ -121,8 +122,9 @@ def test_each_iteration_respects_its_bound(queries):
         costs = [it[1] for it in result.iterations]
         assert all(b <= a + 1e-12 for a, b in zip(costs, costs[1:])), costs  # anytime: never worse
         for eps, cost, exp, seconds in result.iterations:
-            assert cost <= eps * optimal + 1e-6, (start, goal, eps, cost, optimal)
-            assert cost >= optimal - 1e-6
+            tol = 1e-6 * max(1.0, optimal)  # the field's float32
+            assert cost <= eps * optimal + tol, (start, goal, eps, cost, optimal)
+            assert cost >= optimal - tol
             assert exp >= 0 and seconds >= 0
         assert sum(it[2] for it in result.iterations) == result.expansions
 
