@@ -281,10 +281,34 @@ class AgentCore:
             if retreat is not None:
                 target = retreat
             v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
+            if flags.bvc:
+                v, w, target = self._unfreeze(t, pose, st, v, w, target, cell, nb, stop_index, queue, retreat)
+
         wait, wait_on, wait_corridor = self._wait(cell, nb, stop_index, queue)
         telemetry = Telemetry(tracker.path_id, tracker.progress, len(nb), self.waiting, stop_index,
                               (float(target[0]), float(target[1])), wait, wait_on, wait_corridor)
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
+
+    def _unfreeze(self, t, pose, st, v, w, target, cell, nb, stop_index, queue, retreat):
+        """A robot the controller will not move because of a wall (it would move it were the walls not there),
+        while nothing else holds it back, backs off the wall along the clearance's gradient and then replans
+        from where it stands (the resolver's escape); (v, ω, target) for this tick."""
+        cfg, resolver = self.cfg, self.resolver
+        if resolver.escaping and not resolver.detouring:  # off the wall: a path from here
+            resolver.escaping = False
+            self._plan_from(pose)
+        moving = abs(v) > 1e-3 or abs(w) > 1e-3
+        wall = False
+        if not moving and retreat is None and \
+                math.hypot(target[0] - pose[0], target[1] - pose[1]) > cfg.control.deadband and \
+                self._wait(cell, nb, stop_index, queue)[0] is WaitKind.NONE:
+            v_free, _ = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, None)
+            wall = v_free > 1e-3
+        if resolver.frozen(t, pose, moving, wall):
+            target = resolver.resolve(t, pose, cell, nb, True, self.tracker, target, replan=lambda: False,
+                                      retarget=lambda: target)
+            v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
+        return v, w, target
 
     def _wait(self, cell: HalfPlanes | None, nb: Neighbours, stop_index: int | None,
               queue: tuple[int, int] | None) -> tuple[WaitKind, tuple[int, ...], int | None]:

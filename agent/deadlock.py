@@ -36,6 +36,10 @@ class DeadlockParams:
     detour_reached: float = 0.1  # m: this close to the step's end, it is done
     detour_tilt: float = 0.6  # each side step leans away from the neighbour by this (a unit-length share)
     detour_clearance: float = 0.1  # the step's end must be this clear of walls, over the radius (m)
+    # A robot the controller will not move (wedged against a wall: every step towards its target would get
+    # closer to it) for ``frozen_time`` backs off ``escape_distance`` along the clearance's gradient, then replans
+    frozen_time: float = 1.0
+    escape_distance: float = 0.3
 
 
 class DeadlockResolver:
@@ -50,6 +54,9 @@ class DeadlockResolver:
         self.clearance = clearance  # raster clearance lookup (m), for where a step may end
         self.allowed = allowed  # False where a step must not end (a corridor the robot holds no lease of)
         self._mark = (0.0, -1.0, 0)  # (time, path arc length, path id) when the robot last advanced
+        self._frozen_since: float | None = None  # when the controller last started refusing to move it
+        self.escaping = False  # backing off a wall; the caller replans once the step is done
+        self.escapes = 0
         self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
         self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
         self.detours = 0
@@ -108,6 +115,34 @@ class DeadlockResolver:
                 return retarget()
             self._yield = None
         return self._right_hand_step(t, pose, nb)
+
+    @property
+    def detouring(self) -> bool:
+        return self._detour is not None
+
+    def frozen(self, t: float, pose: np.ndarray, moving: bool, free: bool) -> bool:
+        """Call after the controller: ``moving`` (it gave a speed or a turn), ``free`` (nothing holds the robot
+        back and its target is not where it stands). True when it has been refused motion for ``frozen_time``:
+        then it backs off the wall along the clearance's gradient (:attr:`escaping`, a detour)."""
+        if moving or not free or self._detour is not None or self.clearance is None:
+            self._frozen_since = None
+            return False
+        if self._frozen_since is None:
+            self._frozen_since = t
+        if t - self._frozen_since < self.params.frozen_time:
+            return False
+        self._frozen_since = None
+        h = 0.05
+        x, y = float(pose[0]), float(pose[1])
+        grad = np.array([self.clearance(x + h, y) - self.clearance(x - h, y),
+                         self.clearance(x, y + h) - self.clearance(x, y - h)])
+        norm = float(np.hypot(*grad))
+        if norm < 1e-9:
+            return False
+        self._detour = (pose[:2] + self.params.escape_distance * grad / norm, t + self.params.detour_time)
+        self.escaping = True
+        self.escapes += 1
+        return True
 
     def _right_hand_step(self, t: float, pose: np.ndarray, nb: Neighbours) -> np.ndarray:
         """To the right of the line towards the nearest neighbour; where a wall stands there, back away from the

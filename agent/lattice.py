@@ -18,6 +18,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -169,8 +170,10 @@ def lattice_key(world: WorldMap, primitives: PrimitiveSet, robot_radius: float, 
 
 
 def build_lattice(world: WorldMap, primitives: PrimitiveSet, robot_radius: float, margin: float = 0.05,
-                  *, use_cache: bool = True, cache_root: Path | None = None) -> Lattice:
-    """The lattice of ``world`` for a robot of ``robot_radius`` (+``margin`` of clearance), from cache if built."""
+                  *, use_cache: bool = True, cache_root: Path | None = None,
+                  progress: Callable[[str], None] | None = None) -> Lattice:
+    """The lattice of ``world`` for a robot of ``robot_radius`` (+``margin`` of clearance), from cache if built.
+    ``progress(text)`` is told what a cold build is doing (it takes seconds to a minute on a large map)."""
     key = lattice_key(world, primitives, robot_radius, margin)
     folder = (cache_root or cache_dir()) / "lattice" / key
     if use_cache and (folder / "meta.json").exists():
@@ -178,7 +181,7 @@ def build_lattice(world: WorldMap, primitives: PrimitiveSet, robot_radius: float
             return _load(folder, world, primitives, robot_radius, margin, key)
         except (OSError, ValueError, KeyError):
             shutil.rmtree(folder, ignore_errors=True)  # a damaged cache entry: rebuilt below
-    arrays, nx, ny = _build_arrays(world, primitives, robot_radius, margin)
+    arrays, nx, ny = _build_arrays(world, primitives, robot_radius, margin, progress or (lambda text: None))
     if use_cache:
         _store(folder, arrays, nx, ny, key)
         return _load(folder, world, primitives, robot_radius, margin, key)
@@ -213,12 +216,13 @@ def _load(folder: Path, world: WorldMap, primitives: PrimitiveSet, robot_radius:
     return Lattice(world, primitives, robot_radius, margin, int(meta["nx"]), int(meta["ny"]), key=key, **arrays)
 
 
-def _build_arrays(world: WorldMap, primitives: PrimitiveSet, robot_radius: float,
-                  margin: float) -> tuple[dict[str, np.ndarray], int, int]:
+def _build_arrays(world: WorldMap, primitives: PrimitiveSet, robot_radius: float, margin: float,
+                  progress: Callable[[str], None]) -> tuple[dict[str, np.ndarray], int, int]:
     res = primitives.resolution
     xmin, ymin, xmax, ymax = world.bounds
     nx = int(np.floor((xmax - xmin) / res + 1e-9)) + 1
     ny = int(np.floor((ymax - ymin) / res + 1e-9)) + 1
+    progress("building the lattice: the clearance raster")
     grid: ClearanceGrid = world.rasterize(collision_raster_resolution(res))
     # Bilinear clearance over a raster of cell c is off by at most about c from the true distance; demand that much
     # more so the swept disk is free in the exact geometry too.
@@ -230,7 +234,10 @@ def _build_arrays(world: WorldMap, primitives: PrimitiveSet, robot_radius: float
     cells = np.flatnonzero(point_ok)
     cix, ciy = cells % nx, cells // nx
     src_l, dst_l, cost_l, prim_l = [], [], [], []
-    for prim in primitives.primitives:
+    n_prims = len(primitives.primitives)
+    for i, prim in enumerate(primitives.primitives):
+        if i % 8 == 0:
+            progress(f"building the lattice: primitive {i + 1}/{n_prims} ({cells.size} points)")
         tix, tiy = cix + prim.dx, ciy + prim.dy
         inside = (tix >= 0) & (tix < nx) & (tiy >= 0) & (tiy < ny)
         cand = np.flatnonzero(inside)

@@ -17,13 +17,13 @@ from voronav.world.scenario import Scenario
 
 
 def scenario_lattice(scenario: Scenario, *, resolution: float | None = None, use_cache: bool = True,
-                     cache_root: Path | None = None) -> Lattice:
+                     cache_root: Path | None = None, progress=None) -> Lattice:
     """The lattice for a scenario's map and robot, at its planner resolution unless ``resolution`` is given."""
     robot, planner = scenario.robot, scenario.planner
     prims = primitive_set(resolution=resolution or planner.resolution, turning_radius=robot.turning_radius,
                           v_max=robot.v_max, omega_max=robot.omega_max, reverse=planner.reverse)
     return build_lattice(scenario.world, prims, robot.radius, planner.margin, use_cache=use_cache,
-                         cache_root=cache_root)
+                         cache_root=cache_root, progress=progress)
 
 
 def unreachable_agents(scenario: Scenario, lattice: Lattice) -> list[tuple[int, str]]:

@@ -309,7 +309,9 @@ def _ready(sc, bar=None):
 
     if bar is not None:
         bar.starting("building the lattice (cached after the first run on a map) and checking every goal")
-    lattice = scenario_lattice(sc)
+    lattice = scenario_lattice(sc, progress=bar.starting if bar is not None else None)
+    if bar is not None:
+        bar.starting("checking every goal is reachable")
     check_reachable(sc, lattice)
     sc = with_time_limit(sc, lattice)
     if bar is not None:

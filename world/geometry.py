@@ -179,10 +179,17 @@ def _rasterize(world: WorldMap, res: float) -> ClearanceGrid:
     xmin, ymin, xmax, ymax = world.bounds
     nx = max(1, int(round((xmax - xmin) / res)))
     ny = max(1, int(round((ymax - ymin) / res)))
-    grid = ClearanceGrid((xmin, ymin), res, np.zeros((ny, nx), bool), np.zeros((ny, nx), np.float32))
-    xs, ys = grid.cell_centres()
-    obst = world.obstacle_union
-    occupied = shapely.contains_xy(obst, xs, ys) if not obst.is_empty else np.zeros((ny, nx), bool)
+    # each obstacle tested only at the cell centres of its bounding box: a large map's raster has tens of millions
+    # of cells, most of them far from any given obstacle
+    occupied = np.zeros((ny, nx), bool)
+    for poly in world.obstacles:
+        bx0, by0, bx1, by1 = poly.bounds
+        c0, c1 = max(0, int(np.floor((bx0 - xmin) / res))), min(nx, int(np.ceil((bx1 - xmin) / res)) + 1)
+        r0, r1 = max(0, int(np.floor((by0 - ymin) / res))), min(ny, int(np.ceil((by1 - ymin) / res)) + 1)
+        if c1 <= c0 or r1 <= r0:
+            continue
+        cx, cy = np.meshgrid(xmin + (np.arange(c0, c1) + 0.5) * res, ymin + (np.arange(r0, r1) + 0.5) * res)
+        occupied[r0:r1, c0:c1] |= shapely.contains_xy(poly, cx, cy)
     # Distance transform on a grid padded with a ring of blocked cells (outside the bounds is blocked).
     # EDT measures centre-to-centre; the nearest blocked point lies about half a cell closer.
     padded = np.zeros((ny + 2, nx + 2), bool)

@@ -363,3 +363,40 @@ def test_neighbour_memory_knows_how_long_each_has_stood():
         mem.hear([_beacon(4, x, 0.0, t=float(t))])
     nb = mem.around(3.0, (0.0, 0.0))
     assert nb.still[0] == pytest.approx(2.0)
+
+
+def test_a_robot_wedged_against_a_wall_backs_off_along_the_clearance_and_replans(two_sc):
+    """The clearance at the robot is exactly its radius and drops along its path (a shelf corner): the controller
+    refuses every step towards the target. After frozen_time the robot steps off along the clearance's gradient
+    and plans again from there."""
+    core = _core(two_sc)
+    x0, y0 = 2.5, 10.5
+    radius = two_sc.robot.radius
+
+    def wedge(x, y):  # rises away from the wall (+x), falls steeply along the path (-y)
+        return radius + 0.2 * (x - x0) - 5.0 * max(0.0, y0 - y) - 5.0 * max(0.0, y - y0 - 0.5)
+
+    core._clearance = wedge
+    core.resolver.clearance = wedge
+    st = _state(0, x0, y0, -math.pi / 2)
+    reqs = core.step(Observation(0.0, st)).requests
+    core.step(Observation(0.1, st, replies=tuple(_reply(r, GRANTED, 0.1) for r in reqs)))
+    path_id = core.path_id
+    t, moved = 0.1, []
+    while core.resolver.escapes == 0 and t < 3.0:
+        t = round(t + 0.1, 1)
+        act = core.step(Observation(t, _state(0, x0, y0, st.theta, t=t)))
+        moved.append(act.command.v)
+    assert core.resolver.escapes == 1 and 1.0 <= t <= 1.5 and max(moved[:-1]) == 0.0  # frozen, then escaping
+    target = act.telemetry.target
+    # 0.3 m up the clearance's gradient: clearer than where it stands
+    assert math.hypot(target[0] - x0, target[1] - y0) == pytest.approx(0.3, abs=1e-6)
+    assert wedge(*target) > wedge(x0, y0)
+    tx, ty = (target[0] - x0) / 0.3, (target[1] - y0) / 0.3
+    for k in range(40):  # drive the step (turn, then out), then it replans from where it ends
+        t = round(t + 0.1, 1)
+        d = min(0.3, 0.01 * k)
+        core.step(Observation(t, _state(0, x0 + d * tx, y0 + d * ty, math.atan2(ty, tx), t=t)))
+        if not core.resolver.escaping:
+            break
+    assert not core.resolver.escaping and core.path_id > path_id
