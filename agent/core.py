@@ -305,8 +305,8 @@ class AgentCore:
             v_free, _ = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, None)
             wall = v_free > 1e-3
         if resolver.frozen(t, pose, moving, wall):
-            target = resolver.resolve(t, pose, cell, nb, True, self.tracker, target, replan=lambda: False,
-                                      retarget=lambda: target)
+            target = resolver.resolve(t, pose, cell, nb, True, self.tracker, target,
+                                      replan=lambda: False, retarget=lambda: target)
             v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
         return v, w, target
 

@@ -10,6 +10,7 @@ towards its nearest neighbour for up to ``detour_time``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -24,7 +25,7 @@ from voronav.agent.tracker import PathTracker
 @dataclass(frozen=True)
 class DeadlockParams:
     stuck_time: float = 2.0  # s without advancing before the robot yields
-    stuck_progress: float = 0.05  # m of path progress that counts as advancing
+    stuck_progress: float = 0.05  # m of path progress (or of motion, across a new path) that counts as advancing
     yield_gap: float = 0.6  # neighbours closer than this (gap between disks, m) count as blocking
     yield_time: float = 6.0  # s the neighbours yielded to stay temporary obstacles
     yield_margin: float = 0.15  # a yielded-to neighbour's obstacle: both radii plus this (m) ...
@@ -40,6 +41,12 @@ class DeadlockParams:
     # closer to it) for ``frozen_time`` backs off ``escape_distance`` along the clearance's gradient, then replans
     frozen_time: float = 1.0
     escape_distance: float = 0.3
+    # Giving way: a stuck robot blocked by one with priority (a lower id) that finds no path round it backs off
+    # the way it came, ``backoff_distance`` along its own trail, so the other can pass; the trail keeps its
+    # positions ``trail_step`` apart
+    backoff_distance: float = 1.5
+    trail_step: float = 0.25
+    trail_length: int = 40
 
 
 class DeadlockResolver:
@@ -53,8 +60,13 @@ class DeadlockResolver:
         self.params = params or DeadlockParams()
         self.clearance = clearance  # raster clearance lookup (m), for where a step may end
         self.allowed = allowed  # False where a step must not end (a corridor the robot holds no lease of)
-        self._mark = (0.0, -1.0, 0)  # (time, path arc length, path id) when the robot last advanced
+        # (time, path arc length, path id, x, y) when the robot last advanced along its path; a new path restarts
+        # the measure only once the robot has moved (congestion replanning picks a new path twice a second, and
+        # a robot that replans on the spot is as stuck as one that does not)
+        self._mark: tuple[float, float, int, float, float] = (0.0, -1.0, 0, math.nan, math.nan)
         self._frozen_since: float | None = None  # when the controller last started refusing to move it
+        self._trail: deque[tuple[float, float]] = deque(maxlen=self.params.trail_length)  # where it has been
+        self.backoffs = 0
         self.escaping = False  # backing off a wall; the caller replans once the step is done
         self.escapes = 0
         self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
@@ -87,21 +99,28 @@ class DeadlockResolver:
         field around :meth:`obstacles` (False when there is no path); ``retarget()`` is the target on the new
         path."""
         p = self.params
+        here = (float(pose[0]), float(pose[1]))
+        if not self._trail or math.hypot(here[0] - self._trail[-1][0], here[1] - self._trail[-1][1]) >= p.trail_step:
+            self._trail.append(here)
         s_now = tracker.arc_length
-        mark_t, mark_s, mark_path = self._mark
+        mark_t, mark_s, mark_path, mx, my = self._mark
         if mark_path != tracker.path_id:
-            mark_s = -1.0  # a new path: progress on it is measured afresh
+            if math.isnan(mx) or math.hypot(here[0] - mx, here[1] - my) >= p.stuck_progress:
+                mark_s = -1.0  # a new path, and the robot moved: progress on it is measured afresh
+            else:
+                mark_s = s_now  # replanned where it stood: still stuck since mark_t
+                self._mark = (mark_t, s_now, tracker.path_id, mx, my)
         if s_now > mark_s + p.stuck_progress or holding:
-            self._mark = (t, s_now, tracker.path_id)
+            self._mark = (t, s_now, tracker.path_id, *here)
         if self._detour is not None:
             goal, until = self._detour
             if t < until and math.hypot(goal[0] - pose[0], goal[1] - pose[1]) > p.detour_reached:
                 return goal
             self._detour = None
-            self._mark = (t, s_now, tracker.path_id)
+            self._mark = (t, s_now, tracker.path_id, *here)
         if cell is None or not len(nb) or t - self._mark[0] < p.stuck_time:
             return target
-        self._mark = (t, s_now, tracker.path_id)
+        self._mark = (t, s_now, tracker.path_id, *here)
         gap = np.hypot(nb.p[:, 0] - pose[0], nb.p[:, 1] - pose[1]) - nb.r - self.radius
         yield_to = (gap < p.yield_gap) & ((nb.ids < self.robot) | nb.parked())
         if yield_to.any() and self._yield is None:
@@ -114,7 +133,24 @@ class DeadlockResolver:
             if replan():
                 return retarget()
             self._yield = None
+            if (nb.ids[yield_to] < self.robot).any():  # no way round one with priority: make room for it
+                back = self._back_off(t, pose)
+                if back is not None:
+                    return back
         return self._right_hand_step(t, pose, nb)
+
+    def _back_off(self, t: float, pose: np.ndarray) -> np.ndarray | None:
+        """Back along the trail to the first point ``backoff_distance`` away that is clear of walls (the way it
+        came is free of walls, and usually of robots: they were behind it); None when the trail is too short."""
+        p = self.params
+        for x, y in reversed(self._trail):
+            if math.hypot(x - pose[0], y - pose[1]) >= p.backoff_distance:
+                q = np.array([x, y])
+                if self.clearance is None or float(self.clearance(x, y)) >= self.radius + p.detour_clearance:
+                    self._detour = (q, t + 2 * p.detour_time)
+                    self.backoffs += 1
+                    return q
+        return None
 
     @property
     def detouring(self) -> bool:

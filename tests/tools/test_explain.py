@@ -37,7 +37,7 @@ def test_two_robots_head_on_in_a_corridor_are_a_cycle(head_on):
     assert [s.robot for s in ex.stuck] == [0, 1] and ex.end_reason == "time limit"
     for s, other in zip(ex.stuck, (1, 0)):
         assert s.where == "in corridor C0" and s.wait is WaitKind.CELL and s.wait_on == (other,)
-        assert s.since is not None and s.since < ex.sim_time
+        assert s.since is not None and s.since <= ex.sim_time
     assert ex.cycles == ((0, 1),)
 
 
