@@ -67,7 +67,7 @@ def congestion_terms(candidates_xy: np.ndarray, total_times: np.ndarray, my_radi
     n, m, _ = candidates_xy.shape
     taus = sample_times(params)[:m]
     c_goal = total_times - np.min(total_times)
-    c_goal = np.where(np.isfinite(c_goal), c_goal, 1e6)
+    c_goal = np.where(np.isfinite(c_goal), c_goal, np.inf)  # a candidate with no path: never chosen
     c_col = np.zeros(n)
     c_nb = np.zeros(n)
     if len(nb):

@@ -63,7 +63,7 @@ class DeadlockResolver:
         # (time, path arc length, path id, x, y) when the robot last advanced along its path; a new path restarts
         # the measure only once the robot has moved (congestion replanning picks a new path twice a second, and
         # a robot that replans on the spot is as stuck as one that does not)
-        self._mark: tuple[float, float, int, float, float] = (0.0, -1.0, 0, math.nan, math.nan)
+        self._mark: tuple[float, float, int, float, float] = (0.0, -math.inf, 0, math.nan, math.nan)
         self._frozen_since: float | None = None  # when the controller last started refusing to move it
         self._trail: deque[tuple[float, float]] = deque(maxlen=self.params.trail_length)  # where it has been
         self.backoffs = 0
@@ -106,7 +106,7 @@ class DeadlockResolver:
         mark_t, mark_s, mark_path, mx, my = self._mark
         if mark_path != tracker.path_id:
             if math.isnan(mx) or math.hypot(here[0] - mx, here[1] - my) >= p.stuck_progress:
-                mark_s = -1.0  # a new path, and the robot moved: progress on it is measured afresh
+                mark_s = -math.inf  # a new path, and the robot moved: progress on it is measured afresh
             else:
                 mark_s = s_now  # replanned where it stood: still stuck since mark_t
                 self._mark = (mark_t, s_now, tracker.path_id, mx, my)
