@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from voronav.tools.argtypes import csv_list
 from voronav.tools.mapbench import add_maps_parser
 from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT, WORLD_WAIT
 from voronav.world.errors import RunNotMadeError, VoronavError
@@ -401,15 +402,7 @@ def cmd_reservation(args: argparse.Namespace) -> int:
 
 
 def _csv_list(conv, name: str):
-    def parse(text: str):
-        try:
-            vals = [conv(v) for v in text.split(",") if v.strip()]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected comma-separated values, got {text!r}") from None
-        if not vals:
-            raise argparse.ArgumentTypeError(f"{name}: no values in {text!r}")
-        return vals
-    return parse
+    return csv_list(conv, f"values for {name}")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from voronav.tools.argtypes import csv_list
 from voronav.world.errors import RunNotMadeError, ScenarioError, VoronavError
 from voronav.world.messages import Variant
 
@@ -413,24 +414,9 @@ def run_case(case: MapCase, folder: str, processes: bool = False, record: bool =
     sc = with_time_limit(sc, scenario_lattice(sc))  # derived once here: the row says what limit the run had
     folder_path = Path(folder).absolute()
     mcap: Path | None = folder_path / f"{case.run_id}.mcap" if (record or processes) else None
-    if processes:
-        from voronav.tools.orchestrator import FleetOptions, run_fleet
+    from voronav.tools.sweep import run_one
 
-        fr = run_fleet(sc, FleetOptions(mcap=mcap))
-        if not fr.summary.get("ok"):
-            raise RunNotMadeError(f"{case.run_id}: the run could not be made: {fr.summary.get('error')}")
-        metrics = {k: fr.summary.get(k) for k in ("agents", *_METRIC_COLUMNS)}
-        end, runner = str(fr.summary.get("end_reason", "")), "processes"
-        mcap = Path(fr.summary.mcap).absolute() if fr.summary.mcap else mcap
-    else:
-        from voronav.tools.inprocess import run_inprocess, run_recorded
-
-        if mcap is not None:
-            result, _ = run_recorded(sc, mcap, meta={"run": case.run_id})
-        else:
-            result = run_inprocess(sc)
-        metrics = result.metrics.to_dict()
-        end, runner = str(result.end_reason or ""), "inprocess"
+    metrics, end, runner, mcap = run_one(sc, case.run_id, mcap, processes=processes)
     n = max(1, int(metrics.get("agents") or case.agents))
     png = ""
     sr = metrics.get("success_rate")
@@ -714,15 +700,7 @@ def _picture_note(row: dict, base: str | Path | None) -> str:
 
 # --------------------------------------------------------------------------------------------------------- CLI
 def _csv_of(conv: Callable[[str], Any], what: str):
-    def parse(text: str) -> list:
-        try:
-            vals = [conv(v.strip()) for v in text.split(",") if v.strip()]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got {text!r}") from None
-        if not vals:
-            raise argparse.ArgumentTypeError(f"no {what} in {text!r}")
-        return vals
-    return parse
+    return csv_list(conv, what)
 
 
 def _whole_at_least_1(text: str) -> int:

@@ -123,29 +123,36 @@ def expand_grid(*, envs: list[str], agents: list[int | None], spacings: list[flo
 
 
 # ---------------------------------------------------------------------------------------------------- running
+def run_one(sc: Scenario, run_id: str, mcap: Path | None, *, processes: bool = False,
+            fleet_mcap: Path | None = None) -> tuple[dict, str, str, Path | None]:
+    """One run of a scenario for a table of runs (a sweep, the map suite): in-process (recorded to ``mcap``
+    when given) or as a fleet of processes (recorded to ``mcap`` or ``fleet_mcap``); (its metrics, the end
+    reason, the runner, the recording). RunNotMadeError when a fleet could not be made."""
+    if processes:
+        from voronav.tools.orchestrator import FleetOptions, run_fleet
+
+        fr = run_fleet(sc, FleetOptions(mcap=mcap or fleet_mcap))
+        if not fr.summary.ok:
+            raise RunNotMadeError(f"{run_id}: the run could not be made: {fr.summary.error}")
+        summary = fr.summary.to_dict()
+        return ({k: summary.get(k) for k in METRICS}, str(summary.get("end_reason") or ""), "processes",
+                Path(fr.summary.mcap).absolute() if fr.summary.mcap else mcap)
+    from voronav.tools.inprocess import run_inprocess, run_recorded
+
+    if mcap is not None:
+        result, _ = run_recorded(sc, mcap, meta={"run": run_id})
+    else:
+        result = run_inprocess(sc)
+    return result.metrics.to_dict(), str(result.end_reason or ""), "inprocess", mcap
+
+
 def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> dict:
     """One run, as a CSV row (parameters, metrics, MCAP path). Module-level so a process pool can call it."""
     t0 = time.perf_counter()
     sc = point.scenario()
     mcap = Path(folder) / f"{point.run_id}.mcap" if record else None
-    if processes:
-        from voronav.tools.orchestrator import FleetOptions, run_fleet
-
-        fr = run_fleet(sc, FleetOptions(mcap=mcap or Path(folder) / f"{point.run_id}.mcap"))
-        if not fr.summary.get("ok"):
-            raise RunNotMadeError(f"{point.run_id}: the run could not be made: {fr.summary.get('error')}")
-        metrics = {k: fr.summary.get(k) for k in METRICS}
-        end, runner = fr.summary.get("end_reason", ""), "processes"
-        mcap = Path(fr.summary.mcap)
-    else:
-        from voronav.tools.inprocess import run_inprocess, run_recorded
-
-        if mcap is not None:
-            result, _ = run_recorded(sc, mcap, meta={"run": point.run_id})
-        else:
-            result = run_inprocess(sc)
-        metrics = result.metrics.to_dict()
-        end, runner = result.end_reason, "inprocess"
+    metrics, end, runner, mcap = run_one(sc, point.run_id, mcap, processes=processes,
+                                         fleet_mcap=Path(folder) / f"{point.run_id}.mcap")
     row: dict[str, Any] = {"run_id": point.run_id, **asdict(point), **metrics}
     n = max(1, int(metrics.get("agents") or 1))
     row["collided_fraction"] = (metrics.get("collided") or 0) / n
