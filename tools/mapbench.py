@@ -64,7 +64,7 @@ _METRIC_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_le
                    "bookings_expired", "messages_delivered", "messages_dropped", "tick_p50_ms", "tick_p99_ms",
                    "sim_time", "wall_time", "died", "stalled", "robot_contact", "obstacle_contact")
 COLUMNS = ("run_id", *PARAMS, *_METRIC_COLUMNS, "collided_fraction", "deadlocked_fraction", "time_limit",
-           "end_reason", "runner", "mcap", "png", "run_wall_s", "map_file", "scen_file")
+           "end_reason", "runner", "mcap", "png", "run_wall_s", "peak_rss_mb", "map_file", "scen_file")
 
 _SUITE_KEYS = ("name", "agents", "variants", "scens", "cell_size", "maps")
 _MAP_KEYS = ("map", "scens", "agents", "variants", "cell_size")
@@ -427,9 +427,17 @@ def run_case(case: MapCase, folder: str, processes: bool = False, record: bool =
                 "deadlocked_fraction": (metrics.get("deadlocked") or 0) / n,
                 "time_limit": sc.time_limit, "end_reason": end, "runner": runner,
                 "mcap": str(mcap) if mcap is not None and mcap.is_file() else "", "png": png,
-                "run_wall_s": round(time.perf_counter() - t0, 3),
+                "run_wall_s": round(time.perf_counter() - t0, 3), "peak_rss_mb": _peak_rss_mb(),
                 "map_file": str(Path(case.map).absolute()), "scen_file": str(Path(case.scen).absolute())})
     return row
+
+
+def _peak_rss_mb() -> int:
+    """The peak resident memory of this process so far, MB: with parallel jobs every run has a process of its
+    own (``max_tasks_per_child=1``), so it is that run's peak; run one at a time, the suite's peak so far."""
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
 def _picture(mcap: Path, run_id: str) -> str:
@@ -523,7 +531,8 @@ def run_suite(cases: Sequence[MapCase], out: str | Path, *, jobs: int | None = N
     pool = None
     if parallel:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads
-        pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx)
+        # a process per run: its peak memory is the run's (and nothing one run leaves behind slows the next)
+        pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx, max_tasks_per_child=1)
     try:
         if progress and todo:
             n_maps = len({(c.map, c.cell_size) for c in todo})
@@ -616,7 +625,9 @@ def summarize_maps(rows: Sequence[dict]) -> list[dict]:
                     "deadlocked": _mean(_frac(r, "deadlocked") for r in rs),
                     "makespan": _mean(r.get("makespan") for r in rs),
                     "path_length": _mean(r.get("path_length") for r in rs),
-                    "wall_s": _mean(r.get("run_wall_s") for r in rs)})
+                    "wall_s": _mean(r.get("run_wall_s") for r in rs),
+                    "peak_mb": max((float(r["peak_rss_mb"]) for r in rs if r.get("peak_rss_mb") not in (None, "")),
+                                   default=None)})
     base = {(s["map"], s["cell_size"], s["agents"]): s["path_length"] for s in out if s["variant"] == BASELINE}
     for s in out:
         b = base.get((s["map"], s["cell_size"], s["agents"]))
@@ -629,7 +640,7 @@ def summarize_maps(rows: Sequence[dict]) -> list[dict]:
 
 
 SUMMARY_HEADER = ("map", "k", "variant", "runs", "SR", "collided", "robot", "obstacle", "deadlocked", "makespan s",
-                  "path ratio", "wall s")
+                  "path ratio", "wall s", "peak MB")
 
 
 def _f(v: float | None, fmt: str) -> str:
@@ -660,11 +671,12 @@ def markdown_summary(rows: Sequence[dict], *, title: str | None = None, base: st
             name, str(s["agents"]), s["variant"], str(s["runs"]), _f(s["success_rate"], ".2f"),
             _f(s["collided"], ".2f"), _f(s["robot_contact"], ".2f"), _f(s["obstacle_contact"], ".2f"),
             _f(s["deadlocked"], ".2f"), _f(s["makespan"], ".1f"), _f(s["path_ratio"], ".2f"),
-            _f(s["wall_s"], ".1f")]) + " |")
+            _f(s["wall_s"], ".1f"), _f(s["peak_mb"], ".0f")]) + " |")
     lines += ["", "SR, collided, robot, obstacle, deadlocked: fractions of the k robots (robot / obstacle: robots "
               "that touched another robot / an obstacle; a robot can count in both), mean over the runs (scen "
               "files). makespan: the last arrival, s. path ratio: mean path length over `independent`'s on the "
-              "same map and k (– when it was not run). wall s: per run, lattice loading included."]
+              "same map and k (– when it was not run). wall s: per run, lattice loading included. peak MB: the largest "
+              "resident memory of one run's process (all k robots in one process)."]
     failed = [r for r in rows if _failed(r)]
     order = {(s["map"], s["agents"], s["variant"]): i for i, s in enumerate(summary)}
     failed.sort(key=lambda r: (order.get((str(r["map"]), int(r["agents"]), str(r["variant"])), 0), str(r["scen"])))
