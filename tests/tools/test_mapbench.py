@@ -254,3 +254,15 @@ def test_a_fleet_of_processes(tmp_path):
     rc, _ = bench("--suite", SUITE, "--variants", "full", "--processes", "--quiet", "-o", out)
     (row,) = read_rows(out)
     assert rc == 0 and row["runner"] == "processes" and Path(row["mcap"]).is_file()
+
+
+def test_the_results_table_in_the_docs_is_the_committed_suite():
+    """docs/benchmarks.md's results table is the summary of docs/maps-suite.csv, cell for cell."""
+    from voronav.tools.mapbench import markdown_summary
+
+    repo = Path(__file__).resolve().parents[2]
+    rows = read_rows(repo / "docs" / "maps-suite.csv")
+    assert len(rows) == 189
+    md = markdown_summary(rows)
+    table = md[md.index("| map | k |"):md.index("\n\n", md.index("| map | k |"))]
+    assert table in (repo / "docs" / "benchmarks.md").read_text()
