@@ -11,6 +11,8 @@ The core is a short coordinator of parts with one job each:
 * :class:`~voronav.agent.gate.CorridorGate` (variant ``full``), bookings, the stop point, the mouth queue, the
   holding point;
 * :class:`~voronav.agent.deadlock.DeadlockResolver`, yield and the right-hand step;
+* :class:`~voronav.agent.makeway.MakeWay`, a robot parked at its goal leaving it while another passes (asked by
+  the robots it holds back: their beacons name it, with their path ahead);
 * :class:`~voronav.agent.tracker.PathTracker`, progress along the path and the look-ahead target (Algorithm 1);
 * the Buffered Voronoi Cell (``agent/bvc.py``) and the tracking controller (``agent/control.py``).
 
@@ -35,6 +37,7 @@ from voronav.agent.corridor_client import CorridorParams
 from voronav.agent.deadlock import DeadlockParams, DeadlockResolver
 from voronav.agent.gate import CorridorGate, GateParams
 from voronav.agent.lattice import Lattice
+from voronav.agent.makeway import MakeWay, MakeWayParams, aim_points
 from voronav.agent.navigator import Navigator, NavigatorParams
 from voronav.agent.neighbours import NeighbourMemory, Neighbours
 from voronav.agent.orca import (
@@ -52,6 +55,7 @@ from voronav.world.geometry import ClearanceGrid
 from voronav.world.messages import (
     ARRIVED,
     DRIVING,
+    MAKING_WAY,
     WAITING,
     Beacon,
     Command,
@@ -94,6 +98,7 @@ class AgentConfig:
     navigator: NavigatorParams = field(default_factory=NavigatorParams)
     gate: GateParams = field(default_factory=GateParams)
     deadlock: DeadlockParams = field(default_factory=DeadlockParams)
+    make_way: MakeWayParams = field(default_factory=MakeWayParams)
 
     def __post_init__(self) -> None:
         VariantFlags.of(self.variant)  # ValueError naming the known variants
@@ -163,9 +168,12 @@ class AgentCore:
         self.resolver = DeadlockResolver(agent.id, cfg.robot_radius, cfg.deadlock,
                                          clearance=clearance.lookup if clearance is not None else None,
                                          allowed=self.gate.allowed if self.gate is not None else lambda xy: True)
+        self.make_way = MakeWay(agent.id, cfg.robot_radius, self.goal,
+                                clearance.lookup if clearance is not None else None, cfg.make_way)
         self.last_replan = -math.inf
         self.seq = 0
         self.arrived = False
+        self._asking: tuple[float, tuple[int, ...]] = (-math.inf, ())  # when it last waited on robots, on whom
         self.last_cell: HalfPlanes | None = None  # the Buffered Voronoi Cell of the last tick (telemetry)
         self._orca: ORCAObstacles | None = None  # variant orca: the map's obstacles in RVO2, built on first use
 
@@ -191,8 +199,11 @@ class AgentCore:
         return self.navigator.last_costs
 
     def status(self) -> int:
-        """The status the beacon carries: arrived, waiting for a corridor, or driving."""
-        return ARRIVED if self.arrived else (WAITING if self.waiting else DRIVING)
+        """The status the beacon carries: arrived (parked at its goal), waiting for a corridor, or driving (on
+        its way), or making way."""
+        if self.arrived:
+            return MAKING_WAY if self.make_way.active else ARRIVED
+        return WAITING if self.waiting else DRIVING
 
     def remaining(self, x: float, y: float, theta: float) -> float | None:
         """Cost-to-go (s) from a pose on the unblocked goal field (what a stall detector watches), 0 once
@@ -223,15 +234,13 @@ class AgentCore:
         self.neighbours.hear(obs.beacons)
         requests: list[ReservationRequest] = []
         self.seq += 1
-        beacon = Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius, self.status())
+        beacon = self._beacon(t, st)
         if not self.arrived and math.hypot(st.x - self.goal[0], st.y - self.goal[1]) <= cfg.goal_tolerance:
             self.arrived = True
             if gate:
                 requests += gate.release_all(t)
         if self.arrived:
-            v, w = track(pose, st.v, st.omega, pose[:2], None, cfg.limits, cfg.dt, cfg.control, None)
-            return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests),
-                          Telemetry(tracker.path_id, tracker.progress, 0, False, None, None))
+            return self._parked(t, pose, st, beacon, tuple(requests))
 
         if tracker.path is None:
             self._plan_from(pose)
@@ -285,9 +294,48 @@ class AgentCore:
                 v, w, target = self._unfreeze(t, pose, st, v, w, target, cell, nb, stop_index, queue, retreat)
 
         wait, wait_on, wait_corridor = self._wait(cell, nb, stop_index, queue)
+        # held back by robots parked at their goals (or already making way): ask them to make way
+        parked = set(nb.ids[np.isin(nb.status, (ARRIVED, MAKING_WAY))].tolist()) if len(nb) else set()
+        if wait is WaitKind.CELL and parked.intersection(wait_on):
+            self._asking = (t, tuple(r for r in wait_on if r in parked))
+        elif self._asking[1]:
+            self._asking = (self._asking[0], ())
         telemetry = Telemetry(tracker.path_id, tracker.progress, len(nb), self.waiting, stop_index,
                               (float(target[0]), float(target[1])), wait, wait_on, wait_corridor)
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
+
+    def _beacon(self, t: float, st: RobotState) -> Beacon:
+        """This tick's beacon: the robots it waited on last tick and, while it does and for a while after, its
+        path ahead (so a parked robot in its way can make way, and knows when it has passed)."""
+        cfg = self.cfg
+        since, on = self._asking
+        aim: list[float] = []
+        if self.variant.bvc and not self.arrived and self.tracker.path is not None and \
+                t - since <= cfg.make_way.aim_linger:
+            aim = aim_points(self.tracker.path.x, self.tracker.path.y, self.tracker.progress, cfg.make_way)
+        return Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius, self.status(),
+                      list(on), aim)
+
+    def _parked(self, t: float, pose: np.ndarray, st: RobotState, beacon: Beacon,
+                requests: tuple[ReservationRequest, ...]) -> Action:
+        """A tick at the goal: stand, or make way for a robot this one holds back (and come back)."""
+        cfg = self.cfg
+        target = None
+        cell = None
+        if self.variant.bvc:
+            nb = self.neighbours.around(t, pose[:2])
+            target = self.make_way.step(t, pose, self.neighbours.beacons, nb, cfg.beacon_timeout)
+            if target is not None:
+                cell = self._cell(pose, nb) if len(nb) else None
+        if target is None:
+            v, w = track(pose, st.v, st.omega, pose[:2], None, cfg.limits, cfg.dt, cfg.control, None)
+        else:
+            v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
+        self.last_cell = cell
+        tracker = self.tracker
+        return Action(Command(self.id, self.seq, t, v, w), beacon, requests,
+                      Telemetry(tracker.path_id, tracker.progress, 0, False, None,
+                                None if target is None else (float(target[0]), float(target[1]))))
 
     def _unfreeze(self, t, pose, st, v, w, target, cell, nb, stop_index, queue, retreat):
         """A robot the controller will not move because of a wall (it would move it were the walls not there),

@@ -10,7 +10,6 @@ towards its nearest neighbour for up to ``detour_time``.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -41,12 +40,6 @@ class DeadlockParams:
     # closer to it) for ``frozen_time`` backs off ``escape_distance`` along the clearance's gradient, then replans
     frozen_time: float = 1.0
     escape_distance: float = 0.3
-    # Giving way: a stuck robot blocked by one with priority (a lower id) that finds no path round it backs off
-    # the way it came, ``backoff_distance`` along its own trail, so the other can pass; the trail keeps its
-    # positions ``trail_step`` apart
-    backoff_distance: float = 1.5
-    trail_step: float = 0.25
-    trail_length: int = 40
 
 
 class DeadlockResolver:
@@ -65,8 +58,6 @@ class DeadlockResolver:
         # a robot that replans on the spot is as stuck as one that does not)
         self._mark: tuple[float, float, int, float, float] = (0.0, -math.inf, 0, math.nan, math.nan)
         self._frozen_since: float | None = None  # when the controller last started refusing to move it
-        self._trail: deque[tuple[float, float]] = deque(maxlen=self.params.trail_length)  # where it has been
-        self.backoffs = 0
         self.escaping = False  # backing off a wall; the caller replans once the step is done
         self.escapes = 0
         self._detour: tuple[np.ndarray, float] | None = None  # (target, until)
@@ -100,8 +91,6 @@ class DeadlockResolver:
         path."""
         p = self.params
         here = (float(pose[0]), float(pose[1]))
-        if not self._trail or math.hypot(here[0] - self._trail[-1][0], here[1] - self._trail[-1][1]) >= p.trail_step:
-            self._trail.append(here)
         s_now = tracker.arc_length
         mark_t, mark_s, mark_path, mx, my = self._mark
         if mark_path != tracker.path_id:
@@ -133,24 +122,7 @@ class DeadlockResolver:
             if replan():
                 return retarget()
             self._yield = None
-            if (nb.ids[yield_to] < self.robot).any():  # no way round one with priority: make room for it
-                back = self._back_off(t, pose)
-                if back is not None:
-                    return back
         return self._right_hand_step(t, pose, nb)
-
-    def _back_off(self, t: float, pose: np.ndarray) -> np.ndarray | None:
-        """Back along the trail to the first point ``backoff_distance`` away that is clear of walls (the way it
-        came is free of walls, and usually of robots: they were behind it); None when the trail is too short."""
-        p = self.params
-        for x, y in reversed(self._trail):
-            if math.hypot(x - pose[0], y - pose[1]) >= p.backoff_distance:
-                q = np.array([x, y])
-                if self.clearance is None or float(self.clearance(x, y)) >= self.radius + p.detour_clearance:
-                    self._detour = (q, t + 2 * p.detour_time)
-                    self.backoffs += 1
-                    return q
-        return None
 
     @property
     def detouring(self) -> bool:

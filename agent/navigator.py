@@ -30,6 +30,7 @@ class NavigatorParams:
     parked_margin: float = 0.15  # clearance kept from robots parked at their goals (m)
     parked_stride: int = 4  # every this many path samples are checked for a parked robot nearby
     parked_near: float = 0.2  # a parked robot this much beyond its obstacle's reach of the path counts (m)
+    parked_moved: float = 0.1  # a parked robot heard this far from where it was noted has moved (m)
     obstacle_clear: float = 0.1  # a parked robot's obstacle ends this far short of the robot itself (m) ...
     obstacle_min: float = 0.05  # ... and is never smaller than this (m)
     obstacle_resolution: int = 12  # segments per quarter circle of its disk
@@ -54,7 +55,8 @@ class Navigator:
         self.waiting = False  # every route blocked: waiting clear of the entry for a corridor to free up
         self.replans = 0
         self.last_costs: np.ndarray | None = None  # the congestion terms of the last replanning (telemetry)
-        self._parked: dict[int, object] = {}  # robots at their goals near my path: static obstacles from now on
+        # robots at their goals near my path: static obstacles while they stay there (a robot making way leaves)
+        self._parked: dict[int, tuple[float, float, object]] = {}  # id -> (x, y, its disk)
 
     def _state(self, pose: np.ndarray) -> int:
         return self.lattice.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
@@ -110,15 +112,23 @@ class Navigator:
     # ------------------------------------------------------------------ robots parked at their goals
     def parked_obstacles(self) -> tuple:
         """The parked robots' disks, by robot id."""
-        return tuple(self._parked[k] for k in sorted(self._parked))
+        return tuple(self._parked[k][2] for k in sorted(self._parked))
 
     def note_parked(self, pose: np.ndarray, nb: Neighbours, tracker: PathTracker) -> bool:
-        """Robots that have arrived never move again: once one stands near my remaining path, it becomes a
-        static obstacle of my planner (a disk of both radii plus ``parked_margin``), so my path goes round it
-        at a distance the cells allow instead of squeezing past. True when the set grew."""
+        """Robots parked at their goals stay there unless they make way: once one stands near my remaining
+        path, it becomes a static obstacle of my planner (a disk of both radii plus ``parked_margin``), so my
+        path goes round it at a distance the cells allow instead of squeezing past; one heard driving again, or
+        elsewhere, is one no more. True when the set changed."""
         p = self.params
         parked = nb.parked()
         grew = False
+        for j in range(len(nb)):
+            rid = int(nb.ids[j])
+            if rid in self._parked:
+                px, py, _ = self._parked[rid]
+                if not parked[j] or math.hypot(float(nb.p[j, 0]) - px, float(nb.p[j, 1]) - py) > p.parked_moved:
+                    del self._parked[rid]
+                    grew = True
         path = tracker.path
         xs, ys = path.x[tracker.progress::p.parked_stride], path.y[tracker.progress::p.parked_stride]
         for j in np.flatnonzero(parked):
@@ -130,8 +140,8 @@ class Navigator:
             if xs.size == 0 or float(np.min(np.hypot(xs - px, ys - py))) > reach + p.parked_near:
                 continue
             mine = math.hypot(pose[0] - px, pose[1] - py)
-            self._parked[rid] = Point(px, py).buffer(max(p.obstacle_min, min(reach, mine - p.obstacle_clear)),
-                                                     p.obstacle_resolution)
+            disk = Point(px, py).buffer(max(p.obstacle_min, min(reach, mine - p.obstacle_clear)), p.obstacle_resolution)
+            self._parked[rid] = px, py, disk
             grew = True
         return grew
 

@@ -18,7 +18,7 @@ import msgpack
 
 from voronav.world.errors import VoronavError
 
-PROTOCOL_VERSION = 2  # 2: optional fields (None), corridor states as messages, wait reports
+PROTOCOL_VERSION = 3  # 2: optional fields (None), corridor states as messages, wait reports; 3: make-way asks
 
 
 # ------------------------------------------------------------------------------------------- vocabularies
@@ -59,12 +59,14 @@ class EndReason(StrEnum):
 
 class RobotStatus(IntEnum):
     """A beacon's status: on its way, at its goal, holding for a corridor, stopped for good (its process died:
-    the world broadcasts it on its behalf, as a robot's sensors would see it)."""
+    the world broadcasts it on its behalf, as a robot's sensors would see it), away from its goal making way for
+    another (``agent/makeway.py``)."""
 
     DRIVING = 0
     ARRIVED = 1
     WAITING = 2
     STOPPED = 3
+    MAKING_WAY = 4
 
 
 class WaitKind(IntEnum):
@@ -84,7 +86,7 @@ OPS = (BOOK, EXTEND, RELEASE)
 GRANTED, DENIED, RELEASED, ERROR = "granted", "denied", "released", "error"
 STATUSES = (GRANTED, DENIED, RELEASED, ERROR)
 FORWARD, BACKWARD = 1, -1  # along a corridor's centreline from ends[0] to ends[1], or the other way
-DRIVING, ARRIVED, WAITING, STOPPED = RobotStatus  # the beacon statuses as plain names
+DRIVING, ARRIVED, WAITING, STOPPED, MAKING_WAY = RobotStatus  # the beacon statuses as plain names
 
 
 class MessageError(VoronavError):
@@ -93,7 +95,12 @@ class MessageError(VoronavError):
 
 @dataclass(frozen=True)
 class Beacon:
-    """What a robot broadcasts about itself every tick: position, heading, velocity, radius."""
+    """What a robot broadcasts about itself every tick: position, heading, velocity, radius, status.
+
+    A robot held back by others says by whom (``waits_on``, robot ids) and, while it does and for a while after,
+    where it is going (``aim``: its path ahead as flattened x, y pairs), so that a robot parked at its goal in
+    its way can make way and knows when it has passed (``agent/makeway.py``). Both are empty while it drives
+    freely, so the common beacon stays small."""
 
     TAG: ClassVar[str] = "beacon"
     robot: int
@@ -106,6 +113,8 @@ class Beacon:
     omega: float
     radius: float
     status: int = DRIVING
+    waits_on: list[int] = field(default_factory=list)
+    aim: list[float] = field(default_factory=list)
 
 
 @dataclass(frozen=True)

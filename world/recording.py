@@ -70,7 +70,7 @@ SCENE_MAP, SCENE_ROBOTS, SCENE_PATHS, SCENE_BVC, SCENE_CORRIDORS = (
     "/scene/map", "/scene/robots", "/scene/paths", "/scene/bvc", "/scene/corridors")
 MSGPACK_TOPICS = (STATE, PATH, BEACONS, REQUESTS, REPLIES, SUMMARY)
 SCENE_TOPICS = (SCENE_MAP, SCENE_ROBOTS, SCENE_PATHS, SCENE_BVC, SCENE_CORRIDORS)
-STATUS_NAMES = {int(s): s.name.lower() for s in RobotStatus}  # driving, arrived, waiting, stopped
+STATUS_NAMES = {int(s): s.name.lower() for s in RobotStatus}  # driving, arrived, waiting, stopped, making_way
 
 ROBOT_STATE_SCHEMA, ROBOT_STEP_SCHEMA = "voronav.RobotState", "voronav.RobotStep"
 EVENT_SCHEMA = "voronav.Event"
@@ -291,7 +291,7 @@ class RunRecorder:
                 status.append("collided")
             elif not st.alive[i]:
                 status.append("dead")
-            elif st.arrived[i]:
+            elif st.arrived[i] and self._status.get(rid) != "making_way":
                 status.append("arrived")
             else:
                 status.append(self._status.get(rid, "driving"))

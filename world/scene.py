@@ -51,6 +51,7 @@ STATUS_COLORS: dict[str, Color] = {
     "collided": _rgba(0.90, 0.10, 0.10),
     "dead": _rgba(0.30, 0.30, 0.30),
     "stopped": _rgba(0.30, 0.30, 0.30),  # a robot's process is gone: it stands where it stopped
+    "making_way": _rgba(0.55, 0.85, 0.30),  # arrived, away from its goal while another passes
 }
 UNKNOWN_STATUS_COLOR = _rgba(1.0, 0.0, 1.0)  # magenta: visibly wrong rather than crashing a recording
 

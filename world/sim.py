@@ -6,11 +6,12 @@ module owns the physics.
 
 Model, per step of ``dt`` seconds, for every robot (arrays in the fixed order of ``WorldState.ids``):
 
-1. **Command.** A robot that is dead (``alive`` False) or has arrived gets v = omega = 0 and does not move. Any
-   other robot's commanded (v, omega) is clipped to ``[v_min, v_max]`` and ``[-omega_max, omega_max]``. A robot
-   with **no command** this step (or a command with a NaN component) is commanded (0, 0): its current (v, omega)
-   decays toward zero under the acceleration limits, it does not keep its last command (the lockstep shell always
-   sends one; a real-time shell that wants "the last command stands" passes the last command itself).
+1. **Command.** A robot that is dead (``alive`` False) gets v = omega = 0 and does not move. Any other robot's
+   commanded (v, omega) (an arrived one's too: it may make way for another and come back) is clipped to
+   ``[v_min, v_max]`` and ``[-omega_max, omega_max]``. A robot with **no command** this step (or a command with a
+   NaN component) is commanded (0, 0): its current (v, omega) decays toward zero under the acceleration limits,
+   it does not keep its last command (the lockstep shell always sends one; a real-time shell that wants "the
+   last command stands" passes the last command itself).
 2. **Acceleration.** v and omega move toward the clipped command by at most ``a_max * dt`` and
    ``alpha_max * dt``. The new (v, omega) is held constant over the step.
 3. **Integration.** Exact unicycle arc: the chord has length ``v dt sinc(omega dt / 2)`` and direction
@@ -36,7 +37,8 @@ Model, per step of ``dt`` seconds, for every robot (arrays in the fixed order of
    simulation does not stop it). Dead and arrived robots still take part in contact detection as obstacles.
 5. **Arrival.** A robot whose end position is within ``goal_tolerance`` of its goal (position only, heading
    ignored) becomes ``arrived`` for good, ``arrival_time`` is the time after the step, and it stops: its v and
-   omega are set to 0 at once (the trip is over; braking is not modelled).
+   omega are set to 0 at once (the trip is over; braking is not modelled). Arrival is the first time it got
+   there: a robot that later leaves its goal to make way for another stays arrived.
 
 Deadlock is not the world's business (it does not know the planner's cost-to-go); :class:`StallDetector` turns a
 caller-supplied "distance left" series into a stalled mask.
@@ -343,14 +345,14 @@ class World:
             given = ~np.isnan(vals).any(axis=1)  # a NaN component: treated as no command
             cmd_v[rows[given]] = vals[given, 0]
             cmd_w[rows[given]] = vals[given, 1]
-        active = state.alive & ~state.arrived
+        active = state.alive & ~state.arrived  # on its way: may arrive this step
         cmd_v = _clip(cmd_v, lim.v_min, lim.v_max)
         cmd_w = _clip(cmd_w, -lim.omega_max, lim.omega_max)
         dv, dw = lim.a_max * dt, lim.alpha_max * dt
         v = _clip(state.v + _clip(cmd_v - state.v, -dv, dv), lim.v_min, lim.v_max)
         w = _clip(state.omega + _clip(cmd_w - state.omega, -dw, dw), -lim.omega_max, lim.omega_max)
-        v = np.where(active, v, 0.0)
-        w = np.where(active, w, 0.0)
+        v = np.where(state.alive, v, 0.0)
+        w = np.where(state.alive, w, 0.0)
 
         half = 0.5 * w * dt
         chord = v * dt * np.sinc(half / np.pi)  # np.sinc(x) = sin(pi x) / (pi x)

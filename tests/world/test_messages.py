@@ -67,13 +67,17 @@ def test_wrong_expected_type_is_an_error():
     (msgpack.packb({"a": 1}), "not a voronav message"),
     (msgpack.packb([PROTOCOL_VERSION + 1, "beacon"]), "protocol version"),
     (msgpack.packb([PROTOCOL_VERSION, "nope", 1]), "unknown message type 'nope'"),
-    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2]), "beacon: expected 10 fields, got 2"),
-    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2, "x", 0, 0, 0, 0, 0, 0, 0]), "beacon.t: expected a number"),
-    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1.5, 2, 0, 0, 0, 0, 0, 0, 0, 0]),
+    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2]), "beacon: expected 12 fields, got 2"),
+    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2, "x", 0, 0, 0, 0, 0, 0, 0, [], []]), "beacon.t: expected a number"),
+    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1.5, 2, 0, 0, 0, 0, 0, 0, 0, 0, [], []]),
      "beacon.robot: expected an integer"),
-    (msgpack.packb([PROTOCOL_VERSION, "beacon", True, 2, 0, 0, 0, 0, 0, 0, 0, 0]),
+    (msgpack.packb([PROTOCOL_VERSION, "beacon", True, 2, 0, 0, 0, 0, 0, 0, 0, 0, [], []]),
      "beacon.robot: expected an integer"),
-    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2, float("nan"), 0, 0, 0, 0, 0, 0, 0]), "not a finite"),
+    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2, float("nan"), 0, 0, 0, 0, 0, 0, 0, [], []]), "not a finite"),
+    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2, 0.0, 0, 0, 0, 0, 0, 0, 0, [1.5], []]),
+     r"beacon.waits_on\[0\]: expected an integer"),
+    (msgpack.packb([PROTOCOL_VERSION, "beacon", 1, 2, 0.0, 0, 0, 0, 0, 0, 0, 0, [], ["x"]]),
+     r"beacon.aim\[0\]: expected a number"),
 ])
 def test_malformed_input_names_the_problem(data, match):
     with pytest.raises(MessageError, match=match):

@@ -199,13 +199,32 @@ def test_arrival_and_stop():
     world, s = make([[5.0, 5.0, 0.0]], goals=[[7.05, 5.0]], limits=Limits(1.0, 2.0, 100.0, 100.0))
     arrivals = []
     for _ in range(40):
-        s, ev = world.step(s, {0: (1.0, 0.0)})
+        s, ev = world.step(s, {0: (0.0 if s.arrived[0] else 1.0, 0.0)})
         arrivals += [e for e in ev if e.kind == "arrival"]
     assert len(arrivals) == 1 and arrivals[0].robot == 0
     assert s.arrived[0] and s.v[0] == 0.0 and s.omega[0] == 0.0
     assert s.arrival_time[0] == pytest.approx(1.8)  # x = 5 + 0.1 k is within 0.3 of 7.05 from k = 18
     assert s.x[0] == pytest.approx(6.8)
     assert s.odometer[0] == pytest.approx(1.8)
+
+
+def test_an_arrived_robot_may_leave_its_goal_and_stays_arrived():
+    """Making way: an arrived robot moves as commanded; arrival (its time, its event) is the first one."""
+    world, s = make([[5.0, 5.0, 0.0]], goals=[[5.5, 5.0]], limits=Limits(1.0, 2.0, 100.0, 100.0))
+    events = []
+    for _ in range(30):  # 0.5 m to the goal, then on for another 2.5 m and back
+        s, ev = world.step(s, {0: (1.0, 0.0)})
+        events += ev
+    x_away = s.x[0]
+    for _ in range(16):  # turn about (3.2 rad at 2 rad/s)
+        s, ev = world.step(s, {0: (0.0, 2.0)})
+    for _ in range(30):
+        s, ev = world.step(s, {0: (1.0, 0.0)})
+        events += ev
+    assert x_away == pytest.approx(8.0)
+    assert s.arrived[0] and [e.kind for e in events] == ["arrival"]
+    assert s.arrival_time[0] == pytest.approx(0.3)  # within 0.3 m of the goal after 0.3 s
+    assert s.x[0] < 6.0  # it came back past its goal
 
 
 def test_dead_robot_stays_and_is_an_obstacle():
