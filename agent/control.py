@@ -102,6 +102,7 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
     w_hi = float(np.clip(limits.omega_max, omega_now - dw, omega_now + dw))
 
     # ---- (2) BVC: stop inside the cell
+    safe = None
     if cell is not None and len(cell):
         safe = _relaxed_cell(cell, p, params.stop_margin)
         v_stop = _stopping_speed_bound(safe, p, th, limits, dt)
@@ -124,8 +125,21 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
                     w = min(options, key=lambda om: abs(om - w))
 
     # ---- (3) static obstacles: the end of the tick and the braking run after it keep clearance >= radius
-    if clearance is not None and v > v_floor:
-        v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits)
+    if clearance is not None:
+        need = min(limits.radius, float(clearance(x, y)))
+        if v > v_floor:
+            v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits, need)
+        if v <= v_floor and v_floor > 0.0 and not _clear(clearance, p, th, w, dt, v_floor, limits, need):
+            # Braking as hard as the drive allows with this tick's turn still runs into the wall (the turn wanted
+            # changed since the last tick kept a braking run clear): turn as the last tick did (its curvature,
+            # the run it was checked for) or as far as the drive allows, if that keeps the run clear (and this
+            # tick's arc inside the cell)
+            kept = float(np.clip(omega_now * v_floor / v_now, w_lo, w_hi)) if v_now > 1e-9 else w
+            options = [om for om in (kept, w_lo, w_hi, float(np.clip(0.0, w_lo, w_hi)))
+                       if _clear(clearance, p, th, om, dt, v_floor, limits, need) and
+                       (safe is None or _arc_speed_bound(safe, p, th, om, dt, v_floor) >= v_floor)]
+            if options:
+                w = min(options, key=lambda om: abs(om - w))
     return float(v), float(w)
 
 
@@ -177,27 +191,33 @@ def _arc_speed_bound(cell: HalfPlanes, p: np.ndarray, th: float, omega: float, d
     return min(_linear_speed_bound(cell, p, d, v_cap) for d in _arc_probe_points(th, omega, dt))
 
 
-def _clearance_speed(clearance: Callable[[float, float], float], p: np.ndarray, th: float, omega: float, dt: float,
-                     v: float, v_floor: float, limits: UnicycleLimits) -> float:
-    """The largest speed in [v_floor, v] (by bisection) whose tick end and braking run keep clearance >= radius.
+def _clear(clearance: Callable[[float, float], float], p: np.ndarray, th: float, omega: float, dt: float,
+           speed: float, limits: UnicycleLimits, need: float) -> bool:
+    """The end of the tick at (speed, ω) and the braking run after it (length speed²/(2 a_max), keeping the
+    tick's curvature, checked at its middle and end) keep clearance >= ``need``."""
+    th1 = th + omega * dt
+    end = p + arc_displacement(th, speed, omega, dt)
+    pts = [end]
+    if speed > 0.0:
+        run = speed * speed / (2.0 * limits.a_max)
+        kappa = omega / speed
+        pts += [end + arc_displacement(th1, 1.0, kappa, 0.5 * run), end + arc_displacement(th1, 1.0, kappa, run)]
+    return all(float(clearance(float(q[0]), float(q[1]))) >= need for q in pts)
 
-    The braking run (length v²/(2 a_max), keeping the tick's curvature, checked at its middle and end) is checked
-    as well as the end of the tick: with the end alone a robot driving at a wall at full speed stops 4 cm inside
-    it. Keeping the curvature follows a path around a corner instead of braking for the wall beyond it. A robot
-    already closer than its radius (the clearance raster's error, or a contact) may still move as long as it does
-    not get closer, so it can always drive out.
+
+def _clearance_speed(clearance: Callable[[float, float], float], p: np.ndarray, th: float, omega: float, dt: float,
+                     v: float, v_floor: float, limits: UnicycleLimits, need: float) -> float:
+    """The largest speed in [v_floor, v] (by bisection) whose tick end and braking run keep clearance >= ``need``
+    (the radius, or the clearance now when it is less).
+
+    The braking run is checked as well as the end of the tick: with the end alone a robot driving at a wall at
+    full speed stops 4 cm inside it. Keeping the curvature follows a path around a corner instead of braking for
+    the wall beyond it. A robot already closer than its radius (the clearance raster's error, or a contact) may
+    still move as long as it does not get closer, so it can always drive out.
     """
-    need = min(limits.radius, float(clearance(float(p[0]), float(p[1]))))
 
     def ok(speed: float) -> bool:
-        th1 = th + omega * dt
-        end = p + arc_displacement(th, speed, omega, dt)
-        pts = [end]
-        if speed > 0.0:
-            run = speed * speed / (2.0 * limits.a_max)
-            kappa = omega / speed
-            pts += [end + arc_displacement(th1, 1.0, kappa, 0.5 * run), end + arc_displacement(th1, 1.0, kappa, run)]
-        return all(float(clearance(float(q[0]), float(q[1]))) >= need for q in pts)
+        return _clear(clearance, p, th, omega, dt, speed, limits, need)
 
     if ok(v):
         return v

@@ -231,5 +231,6 @@ def unicycle_from_velocity(pose: Sequence[float], v_now: float, omega_now: float
     v_floor = min(max(0.0, v_now - dv), v_now + dv)
     if clearance is not None and v > v_floor:
         xy = np.array([float(pose[0]), float(pose[1])])
-        v = _clearance_speed(clearance, xy, th, w, dt, v, v_floor, limits)
+        need = min(limits.radius, float(clearance(xy[0], xy[1])))
+        v = _clearance_speed(clearance, xy, th, w, dt, v, v_floor, limits, need)
     return float(v), float(w)

@@ -267,3 +267,30 @@ def test_closed_loop_with_cells_two_robots_head_on():
         min_gap = min(min_gap, float(np.hypot(*(poses[0][:2] - poses[1][:2]))))
     assert min_gap >= 2 * LIM.radius
     assert min_gap < 2 * LIM.radius + 0.2  # they do come close: the cells, not timidity, keep them apart
+
+
+def test_braking_into_a_turn_towards_a_wall_never_touches_it():
+    """A robot driving along a wall whose target keeps pulling it towards the wall (turning out of a door into
+    a room, room-32-32-4: a robot grazed the wall as the turn it wanted changed while it braked). From every
+    start whose braking run (keeping its curvature) is clear, the clearance never drops below the radius."""
+    lim = UnicycleLimits(1.0, 2.0, 1.0, 4.0, 0.3)
+
+    def wall(x, y):  # the half-plane y >= -1 is free
+        return float(y) + 1.0
+
+    rng = np.random.default_rng(0)
+    worst, runs = math.inf, 0
+    for _ in range(400):
+        pose = np.array([0.0, rng.uniform(-0.5, 0.5), rng.uniform(-1.2, 0.3)])
+        v, w = rng.uniform(0.5, 1.0), rng.uniform(-2.0, 0.5)
+        reach = rng.uniform(0.5, 3.0)
+        run = [pose[:2] + arc_displacement(pose[2], 1.0, w / v, f * v * v / 2) for f in np.linspace(0, 1, 20)]
+        if min(wall(*q) for q in run) < lim.radius:
+            continue  # it cannot stop short of the wall whatever it does
+        runs += 1
+        for _ in range(40):
+            target = pose[:2] + reach * np.array([math.cos(pose[2] - 1.0), math.sin(pose[2] - 1.0)])
+            v, w = track(pose, v, w, target, None, lim, 0.1, ControllerParams(), wall)
+            pose = unicycle_step(pose, v, w, 0.1)
+            worst = min(worst, wall(*pose[:2]))
+    assert runs > 100 and worst >= lim.radius - 1e-9
