@@ -313,8 +313,9 @@ class AgentCore:
         if self.variant.bvc and not self.arrived and self.tracker.path is not None and \
                 t - since <= cfg.make_way.aim_linger:
             aim = aim_points(self.tracker.path.x, self.tracker.path.y, self.tracker.progress, cfg.make_way)
+        bound = self.gate.bound_for if self.gate is not None and not self.arrived else None
         return Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius, self.status(),
-                      list(on), aim)
+                      list(on), aim, bound)
 
     def _parked(self, t: float, pose: np.ndarray, st: RobotState, beacon: Beacon,
                 requests: tuple[ReservationRequest, ...]) -> Action:

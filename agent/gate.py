@@ -4,8 +4,10 @@ It books ahead, extends and releases through the :class:`~voronav.agent.corridor
 paper's Section V) and turns its answers into where the robot may go this tick:
 
 * a **stop point** before an entry not yet granted;
-* the **mouth queue**: within ``queue_radius`` of the next entry only the robot closest to it drives, the others
-  hold at the edge of that zone (or where they are), and one that is in the way of the robot ahead backs away;
+* the **mouth queue**: within ``queue_radius`` of the next entry only the robot closest to it of those bound for
+  that corridor (their beacons say so) or coming out of it drives, the others hold at the edge of that zone (or
+  where they are), and one that is in the way of the robot ahead backs away. Robots bound for other corridors
+  are no part of it: in a small room with several doors the queues would otherwise wait on each other;
 * the **holding point** of a robot whose every route is blocked: where the denial found it, or beside its stop
   point, clear of the entry.
 """
@@ -59,6 +61,7 @@ class CorridorGate:
         self.by_id = {c.id: c for c in corridors}
         self.clearance = clearance
         self._wait_index: int | None = None  # path sample where the robot started waiting for a corridor
+        self.bound_for: int | None = None  # the corridor whose mouth queue the robot is in (its beacon says so)
         self._synced: tuple | None = None  # (t, path_id, progress, xy) of the last sync without replies
         self._last: ClientOutput | None = None
 
@@ -121,7 +124,8 @@ class CorridorGate:
         nxt = [cr for cr in self.client.crossings(path, tracker.path_id)
                if cr.along and cr.entry_index > tracker.progress
                and not self.by_id[cr.corridor].contains(float(pose[0]), float(pose[1]))]
-        if not nxt or not len(nb):
+        self.bound_for = None
+        if not nxt:
             return GateDecision(stop_index)
         zone = p.queue_radius
         entry = nxt[0].entry_index
@@ -129,10 +133,17 @@ class CorridorGate:
         d_me = float(np.hypot(*(pose[:2] - e)))
         if d_me > zone + p.queue_lookout:
             return GateDecision(stop_index)
+        corridor = self.by_id[nxt[0].corridor]
+        self.bound_for = corridor.id
+        if not len(nb):
+            return GateDecision(stop_index)
         d = np.hypot(nb.p[:, 0] - e[0], nb.p[:, 1] - e[1])
         moving = nb.status == DRIVING
         if nb.still is not None:
             moving = moving & (nb.still < p.queue_patience)
+        if nb.bound_for is not None:  # in this queue: bound for the corridor, or coming out of it
+            moving = moving & np.array([b == corridor.id or (dd < zone and corridor.contains(float(x), float(y)))
+                                        for b, dd, (x, y) in zip(nb.bound_for, d, nb.p)], bool)
         # a strict order (distance to the entry, then id) so that exactly one robot in the zone drives
         ahead = moving & (d < zone) & ((d < d_me) | ((d == d_me) & (nb.ids < self.robot)))
         if not np.any(ahead):

@@ -29,6 +29,7 @@ class Neighbours:
     speed: np.ndarray  # (k,) |v| when the beacon was sent
     age: np.ndarray  # (k,) s since the beacon was sent
     still: np.ndarray | None = None  # (k,) s it has stood (within STILL m) by its beacons; None: not tracked
+    bound_for: tuple[int | None, ...] | None = None  # the corridor whose mouth queue each is in; None: not known
 
     @staticmethod
     def empty() -> Neighbours:
@@ -76,6 +77,7 @@ class NeighbourMemory:
     def around(self, t: float, xy) -> Neighbours:
         """Robots heard within ``timeout`` whose beacon places them within the sensing radius, by id."""
         rows = []
+        bound: list[int | None] = []
         for rid, b in sorted(self.beacons.items()):
             if t - b.t > self.timeout:
                 continue
@@ -83,8 +85,9 @@ class NeighbourMemory:
                 continue
             rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t, rid,
                          b.status, abs(b.v), t - self._anchor[rid][2]))
+            bound.append(b.bound_for)
         if not rows:
             return Neighbours.empty()
         a = np.asarray(rows, dtype=np.float64)
         return Neighbours(a[:, 0:2], a[:, 2:4], a[:, 4], a[:, 6].astype(np.int64), a[:, 7].astype(np.int64),
-                          a[:, 8], a[:, 5], a[:, 9])
+                          a[:, 8], a[:, 5], a[:, 9], tuple(bound))

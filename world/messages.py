@@ -100,7 +100,8 @@ class Beacon:
     A robot held back by others says by whom (``waits_on``, robot ids) and, while it does and for a while after,
     where it is going (``aim``: its path ahead as flattened x, y pairs), so that a robot parked at its goal in
     its way can make way and knows when it has passed (``agent/makeway.py``). Both are empty while it drives
-    freely, so the common beacon stays small."""
+    freely, so the common beacon stays small. Near a corridor's mouth it says which corridor it is bound for
+    (``bound_for``): a mouth queue is of the robots bound for that corridor (``agent/gate.py``)."""
 
     TAG: ClassVar[str] = "beacon"
     robot: int
@@ -115,6 +116,7 @@ class Beacon:
     status: int = DRIVING
     waits_on: list[int] = field(default_factory=list)
     aim: list[float] = field(default_factory=list)
+    bound_for: int | None = None  # the corridor whose mouth queue it is in (None: none)
 
 
 @dataclass(frozen=True)

@@ -31,14 +31,15 @@ from voronav.world.messages import (
     ReservationReply,
     RobotState,
     Variant,
+    WaitKind,
 )
 from voronav.world.scenario import load_scenario
 
 TWO = Path(__file__).resolve().parents[1] / "data" / "two_corridors.toml"
 
 
-def _beacon(rid, x, y, theta=0.0, v=0.0, t=0.0, status=DRIVING, radius=0.3):
-    return Beacon(rid, 1, t, x, y, theta, v, 0.0, radius, status)
+def _beacon(rid, x, y, theta=0.0, v=0.0, t=0.0, status=DRIVING, radius=0.3, bound_for=None):
+    return Beacon(rid, 1, t, x, y, theta, v, 0.0, radius, status, bound_for=bound_for)
 
 
 def _line_path(x0, y0, x1, y1, step=0.05) -> LatticePath:
@@ -309,12 +310,27 @@ def test_the_mouth_queue_makes_the_second_robot_back_off(two_sc):
     a = two_sc.agents[0]
     (req,) = core.step(Observation(0.0, _state(0, *a.start))).requests
     core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, GRANTED, 0.1),)))
-    # robot 0 stands 1.4 m from the entry; robot 3 (higher id, but nearer the entry) drives just in front
+    # robot 0 stands 1.4 m from the entry; robot 3 (higher id, but nearer the entry, bound for the same
+    # corridor) drives just in front
     st = _state(0, 2.5, 9.4, -math.pi / 2, t=0.2)
-    ahead = _beacon(3, 2.5, 8.85, -math.pi / 2, v=0.3, t=0.2)
+    ahead = _beacon(3, 2.5, 8.85, -math.pi / 2, v=0.3, t=0.2, bound_for=req.corridor)
     act = core.step(Observation(0.2, st, beacons=(ahead,)))
     assert act.telemetry.target[1] > 9.4  # backing away from the robot ahead, up the approach
-    assert act.telemetry.neighbours == 1
+    assert act.telemetry.neighbours == 1 and act.telemetry.wait is WaitKind.QUEUE
+    assert core.step(Observation(0.3, st, beacons=(ahead,))).beacon.bound_for == req.corridor  # its queue
+
+
+def test_the_mouth_queue_is_of_the_robots_bound_for_that_corridor(two_sc):
+    """A robot nearer the entry that is bound for another corridor (a room with several doors) is no part of the
+    queue: queues for different doors must not wait on each other."""
+    core = _core(two_sc)
+    a = two_sc.agents[0]
+    (req,) = core.step(Observation(0.0, _state(0, *a.start))).requests
+    core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, GRANTED, 0.1),)))
+    st = _state(0, 2.5, 9.4, -math.pi / 2, t=0.2)
+    other = _beacon(3, 3.3, 8.85, 0.0, v=0.3, t=0.2, bound_for=req.corridor + 1)
+    act = core.step(Observation(0.2, st, beacons=(other,)))
+    assert act.telemetry.wait is not WaitKind.QUEUE and act.telemetry.target[1] < 9.4
 
 
 def test_an_arrived_robot_releases_its_bookings_and_stops(two_sc):
