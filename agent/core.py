@@ -215,8 +215,8 @@ class AgentCore:
         """The goal field around every temporary obstacle now (corridors reserved the other way, neighbours
         yielded to, robots parked); see :meth:`Navigator.recompute`."""
         gate = self.gate
-        blocked = (gate.blocked_polygons() if gate else ()) + self.resolver.obstacles() + \
-            self.navigator.parked_obstacles()
+        blocked = (gate.blocked_polygons() + gate.behind((pose[0], pose[1])) if gate else ()) + \
+            self.resolver.obstacles() + self.navigator.parked_obstacles()
         return self.navigator.recompute(pose, t, blocked, self.tracker, wait=gate.wait(t) if gate else None,
                                         corridor_blocked=gate is not None and gate.blocks_now())
 
@@ -264,7 +264,7 @@ class AgentCore:
             stop_index = out.stop_index
         if flags.congestion and t - self.last_replan >= cfg.replan_period - 1e-9 and not self.waiting:
             self.last_replan = t
-            self.navigator.congestion_replan(pose, nb, tracker)
+            self.navigator.congestion_replan(pose, nb, tracker, gate.behind(xy) if gate is not None else ())
             tracker.update_progress(pose[:2])
             if gate is not None:
                 out = gate.sync(t, tracker, xy)
@@ -294,15 +294,35 @@ class AgentCore:
                 v, w, target = self._unfreeze(t, pose, st, v, w, target, cell, nb, stop_index, queue, retreat)
 
         wait, wait_on, wait_corridor = self._wait(cell, nb, stop_index, queue)
-        # held back by robots parked at their goals (or already making way): ask them to make way
-        parked = set(nb.ids[np.isin(nb.status, (ARRIVED, MAKING_WAY))].tolist()) if len(nb) else set()
-        if wait is WaitKind.CELL and parked.intersection(wait_on):
-            self._asking = (t, tuple(r for r in wait_on if r in parked))
-        elif self._asking[1]:
-            self._asking = (self._asking[0], ())
+        if flags.bvc:
+            self._ask(t, nb, wait, wait_on)
         telemetry = Telemetry(tracker.path_id, tracker.progress, len(nb), self.waiting, stop_index,
                               (float(target[0]), float(target[1])), wait, wait_on, wait_corridor)
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
+
+    def _ask(self, t: float, nb: Neighbours, wait: WaitKind, wait_on: tuple[int, ...]) -> None:
+        """Robots parked at their goals (or already making way) that hold this one back: its cell ends at one,
+        or its path runs through one (there was no way round it) within ``ask_ahead`` m; named in the next
+        beacons (asking them to make way), until neither has held for ``ask_hold`` s."""
+        p = self.cfg.make_way
+        parked = np.isin(nb.status, (ARRIVED, MAKING_WAY)) if len(nb) else np.zeros(0, bool)
+        on: set[int] = set()
+        if parked.any():
+            ids = nb.ids[parked]
+            if wait is WaitKind.CELL:
+                on.update(int(r) for r in ids if int(r) in wait_on)
+            path, k = self.tracker.path, self.tracker.progress
+            end = self.tracker.index_at_arc_length(path.s[k] + p.ask_ahead)
+            xs, ys = path.x[k:end + 1], path.y[k:end + 1]
+            if xs.size:
+                for (px, py), r, rid in zip(nb.p[parked], nb.r[parked], ids):
+                    if float(np.min(np.hypot(xs - px, ys - py))) < self.cfg.robot_radius + float(r):
+                        on.add(int(rid))
+        since, before = self._asking
+        if on:
+            self._asking = (t, tuple(sorted(on)))
+        elif before and t - since > p.ask_hold:
+            self._asking = (since, ())
 
     def _beacon(self, t: float, st: RobotState) -> Beacon:
         """This tick's beacon: the robots it waited on last tick and, while it does and for a while after, its
@@ -310,8 +330,9 @@ class AgentCore:
         cfg = self.cfg
         since, on = self._asking
         aim: list[float] = []
-        if self.variant.bvc and not self.arrived and self.tracker.path is not None and \
-                t - since <= cfg.make_way.aim_linger:
+        if self.arrived:  # making way, and asking parked robots in its way to make way in turn
+            on, aim = self.make_way.asks, self.make_way.ask_aim
+        elif self.variant.bvc and self.tracker.path is not None and t - since <= cfg.make_way.aim_linger:
             aim = aim_points(self.tracker.path.x, self.tracker.path.y, self.tracker.progress, cfg.make_way)
         bound = self.gate.bound_for if self.gate is not None and not self.arrived else None
         return Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius, self.status(),
@@ -331,7 +352,16 @@ class AgentCore:
         if target is None:
             v, w = track(pose, st.v, st.omega, pose[:2], None, cfg.limits, cfg.dt, cfg.control, None)
         else:
+            escape = self.resolver.escape_target(t, pose)
+            target = target if escape is None else escape
             v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
+            # wedged against a wall on the way (a corridor's corner): back off it as a driving robot does
+            moving = abs(v) > 1e-3 or abs(w) > 1e-3
+            wall = not moving and math.hypot(target[0] - pose[0], target[1] - pose[1]) > cfg.control.deadband and \
+                track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, None)[0] > 1e-3
+            if self.resolver.frozen(t, pose, moving, wall):
+                target = self.resolver.escape_target(t, pose)
+                v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
         self.last_cell = cell
         tracker = self.tracker
         return Action(Command(self.id, self.seq, t, v, w), beacon, requests,

@@ -152,6 +152,18 @@ class DeadlockResolver:
         self.escapes += 1
         return True
 
+    def escape_target(self, t: float, pose: np.ndarray) -> np.ndarray | None:
+        """While backing off a wall (after :meth:`frozen`), the point backed off to; None otherwise (a robot
+        making way at its goal drives its own route and uses only this part of the resolver)."""
+        if self._detour is None:
+            return None
+        goal, until = self._detour
+        if t < until and math.hypot(goal[0] - pose[0], goal[1] - pose[1]) > self.params.detour_reached:
+            return goal
+        self._detour = None
+        self.escaping = False
+        return None
+
     def _right_hand_step(self, t: float, pose: np.ndarray, nb: Neighbours) -> np.ndarray:
         """To the right of the line towards the nearest neighbour; where a wall stands there, back away from the
         neighbour instead, and only then to the left (each tilted away from the neighbour: sliding exactly along

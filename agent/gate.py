@@ -17,13 +17,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from shapely.geometry import Point
+from shapely.ops import substring
 
 from voronav.agent.corridor_client import ClientOutput, CorridorClient, CorridorParams
 from voronav.agent.neighbours import Neighbours
 from voronav.agent.tracker import PathTracker
 from voronav.world.corridors import Corridor
 from voronav.world.geometry import ClearanceGrid
-from voronav.world.messages import DRIVING, ReservationReply, ReservationRequest
+from voronav.world.messages import DRIVING, FORWARD, ReservationReply, ReservationRequest
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,7 @@ class GateParams:
     wait_clearance: float = 0.15  # the spot beside it must be this clear of walls, over the radius (m)
     wait_heading_samples: int = 5  # path samples either side of the stop point that give the path's direction
     queue_patience: float = 10.0  # s: a robot ahead that has stood this long is boxed in, not queued: go on
+    behind_gap: float = 0.5  # m: inside a corridor, the stretch behind the robot from this far back is closed
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,24 @@ class CorridorGate:
         """Corridors reserved the other way (Case 3): temporary obstacles of the goal field (their bodies: the
         junctions they share with other corridors stay open)."""
         return tuple(self.by_id[c].body for c in self.client.blocked())
+
+    def behind(self, xy: tuple[float, float]) -> tuple:
+        """Inside a corridor it entered on a lease, the stretch the robot has come along (from ``behind_gap``
+        behind it back to the entry): a replanned path must not turn back through it, against its own lease and
+        into the robots that follow it in (a robot that replans round a parked robot or a denial ahead would
+        otherwise meet them head-on)."""
+        out = []
+        p = Point(xy)
+        for cid, b in self.client.bookings.items():
+            c = self.by_id[cid]
+            if not (b.entered and self.client.holds(cid) and c.contains(float(xy[0]), float(xy[1]))):
+                continue
+            s = c.line.project(p)
+            a, e = (0.0, s - self.params.behind_gap) if b.direction == FORWARD else \
+                (s + self.params.behind_gap, c.line.length)
+            if e - a > 1e-3:
+                out.append(substring(c.line, a, e).buffer(c.width / 2 + self.radius, cap_style="flat"))
+        return tuple(out)
 
     def blocks_now(self) -> bool:
         """True while some corridor is a temporary obstacle."""

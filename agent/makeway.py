@@ -15,6 +15,9 @@ at its goal can be the only way to another's goal, and waiting never ends. The p
   ``agent/bvc.py`` holds), waits until no one has asked for ``hold`` s and every robot it made way for has gone
   past (its announced path and its position keep clear of the goal), and drives back. Asked again on the spot
   (the spot was still in the way: the asker's path runs on), it moves on from there.
+- **Chains.** When the only way to a spot is blocked by other parked robots (a one-wide aisle with several goals
+  in it), the robot making way asks them in turn: its beacon names them, with the way it would take were they
+  not there as its path ahead, and they make way for it as for any asker.
 
 Arrival is the first time a robot reached its goal (``world/sim.py``): making way does not undo it. A robot that
 finds no spot stays where it is; the world's stop rule then sees the standstill as before.
@@ -31,7 +34,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from voronav.agent.neighbours import Neighbours
-from voronav.world.messages import ARRIVED, STOPPED, Beacon
+from voronav.world.messages import ARRIVED, MAKING_WAY, STOPPED, Beacon
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,8 @@ class MakeWayParams:
     aim_length: float = 6.0  # m of its path ahead an asking robot announces ...
     aim_step: float = 0.5  # ... a point every this many metres ...
     aim_linger: float = 15.0  # ... while it asks and for this long after
+    ask_ahead: float = 3.0  # m: an asker's path running through a parked robot this far ahead holds it back
+    ask_hold: float = 3.0  # s an asker keeps asking after it last was held back (a step aside is no answer)
 
 
 def aim_points(x: np.ndarray, y: np.ndarray, progress: int, params: MakeWayParams) -> list[float]:
@@ -90,6 +95,13 @@ def _shifted(a: np.ndarray, di: int, dj: int) -> np.ndarray:
     return out
 
 
+def _subset(nb: Neighbours, mask: np.ndarray) -> Neighbours:
+    """The neighbours of ``mask``."""
+    return Neighbours(nb.p[mask], nb.v[mask], nb.r[mask], nb.ids[mask], nb.status[mask], nb.speed[mask],
+                      nb.age[mask], None if nb.still is None else nb.still[mask],
+                      None if nb.bound_for is None else tuple(b for b, m in zip(nb.bound_for, mask) if m))
+
+
 class MakeWay:
     """A parked robot's side of making way (see the module docstring): :meth:`step` gives the point to drive to,
     or None while it stays parked at its goal."""
@@ -109,6 +121,9 @@ class MakeWay:
         self._route_i = 0  # the route point aimed at
         self._moved_at = -math.inf  # when the route was planned or last advanced on
         self._leaving = False  # True: away from the goal (on the way to a spot, or at one)
+        self._searched_at = -math.inf  # when it last looked for a spot and found none
+        self.asks: tuple[int, ...] = ()  # parked robots it asks to make way in turn (its beacon's waits_on) ...
+        self.ask_aim: list[float] = []  # ... and the way it would take (its beacon's aim)
         self.times = 0  # how often it made way
 
     @property
@@ -122,7 +137,7 @@ class MakeWay:
         while it waits at a spot)."""
         p = self.params
         asking = {rid: b for rid, b in beacons.items()
-                  if self.robot in b.waits_on and t - b.t <= timeout and b.status not in (ARRIVED, STOPPED)}
+                  if self.robot in b.waits_on and t - b.t <= timeout and b.status != STOPPED}
         self._asked = {rid: self._asked.get(rid, t) for rid in asking}
         ripe = [rid for rid in asking if t - self._asked[rid] >= p.patience]
         if ripe:
@@ -130,13 +145,21 @@ class MakeWay:
             self._for.update(ripe)
         xy = np.asarray(pose[:2], float)
         stalled = t - self._moved_at >= p.replan_period
-        if ripe and (not self._leaving or self._route is None or stalled):
-            route = self._route_to_spot(xy, [asking[r] for r in sorted(asking)], nb)
+        if not asking:
+            self.asks, self.ask_aim = (), []
+        if ripe and (not self._leaving or self._route is None or stalled) and \
+                t - self._searched_at >= p.replan_period:
+            askers = [asking[r] for r in sorted(asking)]
+            route = self._route_to_spot(xy, askers, nb)
             if route is not None:
                 self._set_route(route, t)
+                self.asks, self.ask_aim = (), []
                 if not self._leaving:
                     self.times += 1
                 self._leaving = True
+            else:
+                self._searched_at = t
+                self._ask_in_turn(xy, askers, nb)
         elif self._leaving and t - self._last_asked >= p.hold and self._passed(beacons, t, timeout) and \
                 (self._route is None or stalled):
             route = self._route_to_goal(xy, nb)
@@ -148,6 +171,23 @@ class MakeWay:
             if route is not None:
                 self._set_route(route, t)
         return self._aim(t, xy)
+
+    def _ask_in_turn(self, xy: np.ndarray, askers: list[Beacon], nb: Neighbours) -> None:
+        """No spot: if one is there but for parked robots in the way, ask those to make way (see Chains)."""
+        p = self.params
+        parked = np.isin(nb.status, (ARRIVED, MAKING_WAY)) if len(nb) else np.zeros(0, bool)
+        self.asks, self.ask_aim = (), []
+        if not parked.any():
+            return
+        route = self._route_to_spot(xy, askers, _subset(nb, ~parked))
+        if route is None:
+            return
+        near = [int(nb.ids[j]) for j in np.flatnonzero(parked)
+                if float(np.min(np.hypot(route[:, 0] - nb.p[j, 0], route[:, 1] - nb.p[j, 1]))) <
+                self.radius + float(nb.r[j]) + p.margin]
+        if near:
+            self.asks = tuple(sorted(near))
+            self.ask_aim = aim_points(route[:, 0], route[:, 1], 0, p)
 
     # ------------------------------------------------------------------ following the route
     def _set_route(self, route: np.ndarray, t: float) -> None:

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from shapely.geometry import Point
 
 from voronav.agent.congestion import CongestionParams, choose, congestion_terms, positions_at, sample_times
@@ -146,9 +147,11 @@ class Navigator:
         return grew
 
     # ------------------------------------------------------------------ congestion replanning (Algorithm 2)
-    def congestion_replan(self, pose: np.ndarray, nb: Neighbours, tracker: PathTracker) -> None:
+    def congestion_replan(self, pose: np.ndarray, nb: Neighbours, tracker: PathTracker,
+                          closed: tuple = ()) -> None:
         """Score the current path and the path through each lattice successor with the congestion metric and
-        follow the argmin (with hysteresis)."""
+        follow the argmin (with hysteresis). A candidate that enters a ``closed`` region (the stretch of a
+        corridor behind the robot) is no candidate."""
         s0 = self._state(pose)
         targets, costs = self.planner.successor_costs(s0, self.field)
         ok = np.isfinite(costs)
@@ -162,6 +165,8 @@ class Navigator:
             seq = [int(s0)] + self.planner.state_sequence(int(succ), self.field,
                                                           max_steps=self.params.candidate_steps)
             cand = self.planner.path_from_states(seq)
+            if closed and any(shapely.contains_xy(poly, cand.x, cand.y).any() for poly in closed):
+                total = math.inf
             cand_xy.append(positions_at(taus, cand.t, cand.x, cand.y))
             totals.append(float(total))
         terms = congestion_terms(np.stack(cand_xy), np.asarray(totals), self.radius, nb, self.congestion)

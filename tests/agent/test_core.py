@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shapely.geometry import Point
 
 from voronav.agent.bvc import buffered_voronoi_cell
 from voronav.agent.core import AgentConfig, Observation, Telemetry, build_agent_core
@@ -303,6 +304,21 @@ def test_a_lease_that_lapses_inside_the_corridor_does_not_stop_the_robot(two_sc)
     act = core.step(Observation(t, _state(0, 2.5, 6.0, -math.pi / 2, t=t, v=0.5)))
     assert act.telemetry.stop_index is None and act.command.v > 0.0  # it goes on through
     assert all(r.op != BOOK for r in act.requests) and core.gate.client.holds(req.corridor)
+
+
+def test_inside_a_corridor_the_way_back_is_closed(two_sc):
+    """A robot inside a corridor it entered on a lease may not replan back through the stretch it came along
+    (warehouse-10-20-10-2-1: a robot turned round in an aisle segment, round a robot parked ahead, into the one
+    following it in; both stood head-on until the time limit)."""
+    core = _core(two_sc)
+    a = two_sc.agents[0]
+    (req,) = core.step(Observation(0.0, _state(0, *a.start))).requests
+    core.step(Observation(0.1, _state(0, *a.start, t=0.1), replies=(_reply(req, GRANTED, 0.1),)))
+    core.step(Observation(3.0, _state(0, 2.5, 7.8, -math.pi / 2, t=3.0, v=0.8)))  # in, on its lease
+    (closed,) = core.gate.behind((2.5, 6.0))
+    assert closed.contains(Point(2.5, 7.0)) and not closed.contains(Point(2.5, 5.8))
+    assert not closed.contains(Point(2.5, 5.0))
+    assert core.gate.behind((2.5, 12.0)) == ()  # outside every corridor
 
 
 def test_the_mouth_queue_makes_the_second_robot_back_off(two_sc):

@@ -11,7 +11,7 @@ from voronav.agent.core import AgentConfig
 from voronav.agent.makeway import MakeWay, MakeWayParams, _distance_to_polyline, aim_points
 from voronav.agent.neighbours import Neighbours
 from voronav.tools.inprocess import run_inprocess
-from voronav.world.messages import ARRIVED, DRIVING, Beacon
+from voronav.world.messages import ARRIVED, DRIVING, MAKING_WAY, Beacon
 from voronav.world.scenario import load_scenario
 
 R = 0.3
@@ -96,15 +96,33 @@ def test_a_parked_robot_does_not_go_back_while_the_askers_path_still_runs_over_i
     assert mw.step(21.0, spot, {}, Neighbours.empty(), 2.0) is not None and np.allclose(mw._route[-1], (0, 0))
 
 
-def test_a_parked_robot_not_asked_or_asked_by_parked_robots_stays():
+def test_a_parked_robot_not_asked_stays():
     mw = MakeWay(0, R, (0.0, 0.0), corridor_clearance, MakeWayParams())
     other = asker(-1.0, 0.0, waits_on=(5,))  # waits on someone else
-    parked = asker(-1.0, 0.0, robot=2, status=ARRIVED)
+    parked = asker(-1.0, 0.0, robot=2, waits_on=(), status=ARRIVED)
     for k in range(40):
         t = 0.1 * k
         assert mw.step(t, np.zeros(3), {1: replace(other, t=t), 2: replace(parked, t=t)},
                        neighbours_of(other, parked), 2.0) is None
     assert not mw.active and mw.times == 0
+
+
+def test_a_parked_robot_boxed_in_by_another_asks_it_in_turn():
+    """The only way to a spot runs through a second parked robot: the first names it (its ``asks``, with the
+    way it would take as its aim), and makes way itself once the second has gone."""
+    mw = MakeWay(0, R, (0.0, 0.0), corridor_clearance, MakeWayParams())
+    aim = [x for k in range(1, 13) for x in (-2.0 + 0.5 * k, 0.0)]
+    b = asker(-1.0, 0.0, aim=aim)
+    second = asker(1.5, 0.0, robot=2, waits_on=(), status=ARRIVED)  # parked further along the corridor
+    for k in range(21):
+        t = 0.1 * k
+        out = mw.step(t, np.zeros(3), {1: replace(b, t=t), 2: replace(second, t=t)}, neighbours_of(b, second), 2.0)
+    assert out is None and not mw.active and mw.asks == (2,)
+    way = np.asarray(mw.ask_aim).reshape(-1, 2)
+    assert len(way) >= 2 and np.all(way[:, 0] > 0.0)  # on along the corridor, through the second robot
+    gone = asker(6.0, 2.0, robot=2, waits_on=(), status=MAKING_WAY, t=3.2)  # it made way
+    out = mw.step(3.2, np.zeros(3), {1: replace(b, t=3.2), 2: gone}, neighbours_of(b, gone), 2.0)
+    assert out is not None and mw.active and mw.asks == ()
 
 
 def test_parked_in_a_corridor_makes_way_and_every_robot_arrives():
@@ -123,3 +141,12 @@ def test_parked_in_a_corridor_makes_way_and_every_robot_arrives():
     base = AgentConfig.from_scenario(sc)
     never = run_inprocess(sc, config=replace(base, make_way=replace(base.make_way, patience=math.inf)))
     assert never.metrics.arrived == 1
+
+
+def test_parked_twice_in_a_corridor_the_robots_make_way_in_turn_and_every_robot_arrives():
+    """Two robots parked in a 1 m corridor, a third passing through both (warehouse-10-20-10-2-1, scen 1, 50
+    robots: the robot making way was boxed in by a second parked further along the aisle)."""
+    sc = load_scenario(str(DATA / "parked_twice_in_corridor.toml"))
+    for variant in ("full", "bvc"):
+        result = run_inprocess(sc, variant=variant)
+        assert result.end_reason == "all arrived" and result.metrics.collided == 0, variant
