@@ -131,3 +131,11 @@ def test_a_deadlock_is_proven_only_by_a_long_standstill_of_robots_that_all_wait_
     assert not run({**cycle, 2: (WaitKind.CORRIDOR, [])})  # robot 2 waits for an answer: a timer
     assert run({0: (WaitKind.CELL, [2]), 1: (WaitKind.CELL, [2]), 2: (WaitKind.NONE, [])},
                arrived=[False, False, True])  # waiting on a robot parked at its goal
+
+
+@pytest.mark.slow
+def test_env2_with_sixty_robots_at_two_metres_every_robot_arrives():
+    """The paper's hardest density on env2 (SR 0.75 when the MovingAI work began: holders boxed in at a mouth kept
+    corridor C3 for 270 s). About two minutes in-process."""
+    m = run_inprocess(load_scenario("env2", agents=60, spacing=2.0)).metrics
+    assert m.success_rate == 1.0 and m.collided == 0
