@@ -125,7 +125,7 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
                     w = min(options, key=lambda om: abs(om - w))
 
     # ---- (3) static obstacles: the end of the tick and the braking run after it keep clearance >= radius
-    if clearance is not None:
+    if clearance is not None and (v > v_floor or v_floor > 0.0):
         need = min(limits.radius, float(clearance(x, y)))
         if v > v_floor:
             v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits, need)

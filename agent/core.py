@@ -356,10 +356,7 @@ class AgentCore:
             target = target if escape is None else escape
             v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
             # wedged against a wall on the way (a corridor's corner): back off it as a driving robot does
-            moving = abs(v) > 1e-3 or abs(w) > 1e-3
-            wall = not moving and math.hypot(target[0] - pose[0], target[1] - pose[1]) > cfg.control.deadband and \
-                track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, None)[0] > 1e-3
-            if self.resolver.frozen(t, pose, moving, wall):
+            if self.resolver.frozen(t, pose, *self._wedged(pose, st, v, w, target, cell)):
                 target = self.resolver.escape_target(t, pose)
                 v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
         self.last_cell = cell
@@ -367,6 +364,16 @@ class AgentCore:
         return Action(Command(self.id, self.seq, t, v, w), beacon, requests,
                       Telemetry(tracker.path_id, tracker.progress, 0, False, None,
                                 None if target is None else (float(target[0]), float(target[1]))))
+
+    def _wedged(self, pose, st, v, w, target, cell, free=lambda: True) -> tuple[bool, bool]:
+        """(moving, wall) for the resolver's :meth:`~DeadlockResolver.frozen`: the controller gave a speed or a
+        turn; or it did not, the target is not where the robot stands, ``free()`` (nothing else holds it back)
+        and the controller would move it were the walls not there."""
+        cfg = self.cfg
+        moving = abs(v) > 1e-3 or abs(w) > 1e-3
+        wall = not moving and math.hypot(target[0] - pose[0], target[1] - pose[1]) > cfg.control.deadband and \
+            free() and track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, None)[0] > 1e-3
+        return moving, wall
 
     def _unfreeze(self, t, pose, st, v, w, target, cell, nb, stop_index, queue, retreat):
         """A robot the controller will not move because of a wall (it would move it were the walls not there),
@@ -376,13 +383,8 @@ class AgentCore:
         if resolver.escaping and not resolver.detouring:  # off the wall: a path from here
             resolver.escaping = False
             self._plan_from(pose)
-        moving = abs(v) > 1e-3 or abs(w) > 1e-3
-        wall = False
-        if not moving and retreat is None and \
-                math.hypot(target[0] - pose[0], target[1] - pose[1]) > cfg.control.deadband and \
-                self._wait(cell, nb, stop_index, queue)[0] is WaitKind.NONE:
-            v_free, _ = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, None)
-            wall = v_free > 1e-3
+        moving, wall = self._wedged(pose, st, v, w, target, cell, lambda: retreat is None and
+                                    self._wait(cell, nb, stop_index, queue)[0] is WaitKind.NONE)
         if resolver.frozen(t, pose, moving, wall):
             target = resolver.resolve(t, pose, cell, nb, True, self.tracker, target,
                                       replan=lambda: False, retarget=lambda: target)

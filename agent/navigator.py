@@ -123,7 +123,7 @@ class Navigator:
         p = self.params
         parked = nb.parked()
         grew = False
-        for j in range(len(nb)):
+        for j in range(len(nb) if self._parked else 0):
             rid = int(nb.ids[j])
             if rid in self._parked:
                 px, py, _ = self._parked[rid]
