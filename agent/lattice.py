@@ -230,8 +230,11 @@ def _build_arrays(world: WorldMap, primitives: PrimitiveSet, robot_radius: float
     ixs, iys = np.meshgrid(np.arange(nx), np.arange(ny))
     px = xmin + ixs.ravel() * res
     py = ymin + iys.ravel() * res
-    point_ok = grid.lookup(px, py) >= need  # [nx*ny] in cell order iy*nx+ix
+    point_clear = grid.lookup(px, py)
+    point_ok = point_clear >= need  # [nx*ny] in cell order iy*nx+ix
     cells = np.flatnonzero(point_ok)
+    cells_clear = point_clear[cells]
+    del point_clear
     cix, ciy = cells % nx, cells // nx
     src_l, dst_l, cost_l, prim_l = [], [], [], []
     n_prims = len(primitives.primitives)
@@ -248,10 +251,15 @@ def _build_arrays(world: WorldMap, primitives: PrimitiveSet, robot_radius: float
         sy = prim.samples[:, 1]
         moving = (np.abs(sx) > 1e-12) | (np.abs(sy) > 1e-12)
         if moving.any():
-            qx = px[cells[cand]][:, None] + sx[moving][None, :]
-            qy = py[cells[cand]][:, None] + sy[moving][None, :]
-            free = (grid.lookup(qx, qy) >= need).all(axis=1)
-            cand = cand[free]
+            # The bilinear clearance changes by at most sqrt(2) per metre (each axis by at most 1, the raster being
+            # a distance field), so a start point clearer than need + 1.5 x the primitive's reach needs no samples:
+            # the same edges as checking them all, in a fraction of the time on open maps.
+            reach = float(np.hypot(sx[moving], sy[moving]).max())
+            doubt = cand[cells_clear[cand] < need + 1.5 * reach]
+            qx = px[cells[doubt]][:, None] + sx[moving][None, :]
+            qy = py[cells[doubt]][:, None] + sy[moving][None, :]
+            blocked = doubt[~(grid.lookup(qx, qy) >= need).all(axis=1)]
+            cand = np.setdiff1d(cand, blocked, assume_unique=True)
         src = cells[cand] * NUM_HEADINGS + prim.start_heading
         dst = (tiy[cand] * nx + tix[cand]) * NUM_HEADINGS + prim.end_heading
         src_l.append(src)

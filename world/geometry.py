@@ -175,6 +175,40 @@ class WorldMap:
         return h.hexdigest()[:16]
 
 
+def _inside(poly: Polygon, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Which grid points (xs × ys, increasing) lie strictly inside ``poly``: [len(ys), len(xs)] bool, the same as
+    ``shapely.contains_xy`` at each point.
+
+    A scan-line fill, even-odd over the exterior and the holes, each edge half-open in y so a vertex counts once:
+    O(edges × rows + crossings) instead of a point-in-polygon test per point (one merged obstacle can cover tens of
+    millions of raster cells). Points on the boundary (an edge crossing a row exactly at a point, or a horizontal
+    edge through it) are then taken out, as shapely takes them out.
+    """
+    toggles = np.zeros((ys.size, xs.size + 1), np.int8)
+    on = np.zeros((ys.size, xs.size + 1), np.int8)
+    for ring in (poly.exterior, *poly.interiors):
+        c = np.asarray(ring.coords, dtype=np.float64)
+        x0, y0, x1, y1 = c[:-1, 0], c[:-1, 1], c[1:, 0], c[1:, 1]
+        flat = y0 == y1
+        for hx0, hx1, hy in zip(np.minimum(x0, x1)[flat], np.maximum(x0, x1)[flat], y0[flat]):
+            rows = np.flatnonzero(ys == hy)
+            if rows.size:
+                on[rows, np.searchsorted(xs, hx0, side="left")] += 1
+                on[rows, np.searchsorted(xs, hx1, side="right")] -= 1
+        x0, y0, x1, y1 = x0[~flat], y0[~flat], x1[~flat], y1[~flat]
+        lo, hi = np.minimum(y0, y1)[:, None], np.maximum(y0, y1)[:, None]
+        edge, row = np.nonzero((ys >= lo) & (ys <= hi))
+        xc = x0[edge] + (ys[row] - y0[edge]) * (x1[edge] - x0[edge]) / (y1[edge] - y0[edge])
+        left, right = np.searchsorted(xs, xc, side="left"), np.searchsorted(xs, xc, side="right")
+        hit = left < right  # the crossing is one of the points
+        np.add.at(on, (row[hit], left[hit]), 1)
+        np.add.at(on, (row[hit], right[hit]), -1)
+        counted = ys[row] < hi[edge, 0]  # half-open [lo, hi): a vertex between two edges counts once
+        np.add.at(toggles, (row[counted], right[counted]), 1)
+    inside = (np.cumsum(toggles, axis=1, dtype=np.int32)[:, :xs.size] & 1).astype(bool)
+    return inside & (np.cumsum(on, axis=1, dtype=np.int32)[:, :xs.size] == 0)
+
+
 def _rasterize(world: WorldMap, res: float) -> ClearanceGrid:
     xmin, ymin, xmax, ymax = world.bounds
     nx = max(1, int(round((xmax - xmin) / res)))
@@ -188,8 +222,8 @@ def _rasterize(world: WorldMap, res: float) -> ClearanceGrid:
         r0, r1 = max(0, int(np.floor((by0 - ymin) / res))), min(ny, int(np.ceil((by1 - ymin) / res)) + 1)
         if c1 <= c0 or r1 <= r0:
             continue
-        cx, cy = np.meshgrid(xmin + (np.arange(c0, c1) + 0.5) * res, ymin + (np.arange(r0, r1) + 0.5) * res)
-        occupied[r0:r1, c0:c1] |= shapely.contains_xy(poly, cx, cy)
+        occupied[r0:r1, c0:c1] |= _inside(poly, xmin + (np.arange(c0, c1) + 0.5) * res,
+                                          ymin + (np.arange(r0, r1) + 0.5) * res)
     # Distance transform on a grid padded with a ring of blocked cells (outside the bounds is blocked).
     # EDT measures centre-to-centre; the nearest blocked point lies about half a cell closer.
     padded = np.zeros((ny + 2, nx + 2), bool)

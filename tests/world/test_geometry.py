@@ -2,10 +2,13 @@ import math
 
 import numpy as np
 import pytest
-from shapely.geometry import Point, box
+import shapely
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from shapely.geometry import Point, Polygon, box
 
 from voronav.world.errors import ScenarioError
-from voronav.world.geometry import WorldMap, polygon_from_coords
+from voronav.world.geometry import WorldMap, _inside, polygon_from_coords
 
 
 @pytest.fixture()
@@ -65,3 +68,23 @@ def test_digest_is_stable_and_sensitive(square_room):
     same = WorldMap((0.0, 0.0, 10.0, 10.0), (box(4, 4, 6, 6),))
     other = WorldMap((0.0, 0.0, 10.0, 10.0), (box(4, 4, 6, 6.5),))
     assert square_room.digest() == same.digest() != other.digest()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 8), st.integers(0, 8)), min_size=3, max_size=9),
+       st.lists(st.tuples(st.integers(0, 8), st.integers(0, 8)), min_size=0, max_size=4))
+def test_scan_line_fill_is_contains_xy_on_and_off_the_boundary(ring, hole):
+    # Vertices on a grid of half-metres and points on a quarter-metre grid: many points lie exactly on edges and
+    # vertices, where the fill must say "outside" just as shapely does.
+    poly = Polygon([(x * 0.5, y * 0.5) for x, y in ring])
+    if not poly.is_valid or poly.area == 0:
+        poly = poly.convex_hull
+    assume(isinstance(poly, Polygon) and poly.area > 0)
+    if len(hole) >= 3:
+        cut = Polygon([(x * 0.5, y * 0.5) for x, y in hole]).convex_hull
+        if isinstance(cut, Polygon) and cut.area > 0 and poly.contains(cut.buffer(0.01)):
+            poly = Polygon(poly.exterior.coords, [cut.exterior.coords])
+    xs = np.arange(-0.25, 4.5, 0.25)
+    ys = np.arange(-0.5, 4.5, 0.125)
+    cx, cy = np.meshgrid(xs, ys)
+    np.testing.assert_array_equal(_inside(poly, xs, ys), shapely.contains_xy(poly, cx, cy))
