@@ -150,3 +150,4 @@ def test_parked_twice_in_a_corridor_the_robots_make_way_in_turn_and_every_robot_
     for variant in ("full", "bvc"):
         result = run_inprocess(sc, variant=variant)
         assert result.end_reason == "all arrived" and result.metrics.collided == 0, variant
+
