@@ -183,7 +183,7 @@ def run_agent(robot: int, run: str, connect: str, *, timeout: float = WORLD_WAIT
     keys = Keys(run)
     with open_session(connect) as session:
         try:
-            info = fetch_run_info(session, keys, timeout)
+            info = fetch_run_info(session, keys, timeout, stop=stop)
             shell = AgentShell(session, keys, robot, info, log=log)
         except (BusError, MessageError) as exc:
             log(f"voronav agent {robot}: {exc}")

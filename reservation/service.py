@@ -114,7 +114,7 @@ def serve(run: str, connect: str, *, stop: threading.Event | None = None, timeou
     stop = stop or threading.Event()
     with open_session(connect) as session:
         try:
-            info = fetch_run_info(session, keys, timeout)
+            info = fetch_run_info(session, keys, timeout, stop=stop)
         except (BusError, MessageError) as exc:
             log(f"voronav reservation: {exc}")
             return 2

@@ -233,33 +233,11 @@ def _resolve_scenario(args: argparse.Namespace):
 
 
 def _install_stop() -> threading.Event:
-    """An event set by SIGINT or SIGTERM (the process then ends its loop cleanly)."""
-    import signal
-    import threading
+    """An event set soon after SIGINT or SIGTERM, or once the orchestrator that spawned this process is gone (the
+    process then ends its loop cleanly; see ``tools/signals.py``: the handler never blocks)."""
+    from voronav.tools.signals import StopSignal
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
-
-
-class _StopFlag:
-    """Set by SIGINT/SIGTERM; polled by the in-process loop. The handler only assigns an attribute: it never
-    takes a lock, so a second signal arriving while the first is handled cannot deadlock it."""
-
-    def __init__(self) -> None:
-        self.set = False
-
-    def __call__(self) -> bool:
-        return self.set
-
-    def install(self) -> dict:
-        import signal
-
-        def handler(_signum, _frame) -> None:
-            self.set = True
-
-        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    return StopSignal().install().event
 
 
 def _output_paths(args: argparse.Namespace, default_mcap: Path) -> tuple[Path, Path]:
@@ -329,17 +307,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         from voronav.tools.inprocess import run_recorded
 
         mcap, png = _output_paths(args, Path("runs") / f"{sc.name}-{len(sc.agents)}-inprocess.mcap")
-        stop = _StopFlag()
-        previous = stop.install()
+        from voronav.tools.signals import StopSignal
+
+        stop = StopSignal().install()
         try:
             with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
                 sc = _ready(sc, bar)
                 _, summary = run_recorded(sc, mcap, progress=bar.update, should_stop=stop)
         finally:
-            import signal
-
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            stop.restore()
         return _finish_run(sc, summary.to_dict(), mcap, png, args, "in-process")
 
     from voronav.tools.orchestrator import FleetOptions, run_fleet
@@ -790,6 +766,20 @@ def main(argv: list[str] | None = None) -> int:
         except OSError:
             pass
         return 0
+    finally:
+        if argv is None:  # the voronav program itself (not a caller's main([...])): it is about to exit
+            _ignore_late_signals()
+
+
+def _ignore_late_signals() -> None:
+    """A program that has finished its command ignores SIGINT and SIGTERM from here on: the rest of a burst of
+    Ctrl-C must not turn its exit code into a signal's while the interpreter shuts down (which restores the
+    default handlers)."""
+    import signal
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

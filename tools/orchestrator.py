@@ -24,6 +24,7 @@ from pathlib import Path
 
 import zenoh
 
+from voronav.tools.signals import PARENT_ENV, StopSignal
 from voronav.world.bus import BusError, open_session, zenoh_config, zenoh_reason
 from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
 from voronav.world.keys import KeyExprError, Keys, check_run_id
@@ -80,6 +81,7 @@ def child_env() -> dict[str, str]:
     fixed glibc mmap threshold so that the planner's large temporaries go back to the OS when freed (the
     dynamic threshold would keep them in the heap of every robot process)."""
     env = dict(os.environ)
+    env[PARENT_ENV] = str(os.getpid())  # a child whose orchestrator dies stops within seconds (tools/signals.py)
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
     env.setdefault("MALLOC_MMAP_THRESHOLD_", "131072")
@@ -226,16 +228,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
             session.declare_subscriber(keys.progress, on_prog),
             session.liveliness().declare_subscriber(keys.alive_agents, on_alive)]
     children = Children(logs)
-    interrupted = threading.Event()
-    previous = {}
-
-    def on_signal(signum, _frame) -> None:
-        interrupted.set()
-
-    in_main = threading.current_thread() is threading.main_thread()
-    if in_main:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, on_signal)
+    interrupted = StopSignal().install()  # its handler only sets a flag: a burst of signals cannot hang it
     t_spawn = time.monotonic()
     rss: dict[int, float] = {}
     pss: dict[int, float] = {}
@@ -283,9 +276,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         for s in subs:
             s.undeclare()
         session.close()
-        if in_main:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+        interrupted.restore()
     codes = {name: p.returncode for name, p in children.procs.items()}
     pids = {name: p.pid for name, p in children.procs.items()}
     summary = result[0] if result else RunSummary.not_made(

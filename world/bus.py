@@ -127,16 +127,20 @@ class Inbox:
         return sum(self.dropped.values())
 
 
-def fetch_run_info(session: zenoh.Session, keys, timeout: float) -> RunInfo:
-    """The run info the world serves (retried until ``timeout`` s pass while the world is still starting);
-    BusError when nobody serves it, MessageError when what is served is not a run info."""
-    return RunInfo.from_dict(get_json(session, keys.scenario, timeout=2.0, retry_until=time.monotonic() + timeout))
+def fetch_run_info(session: zenoh.Session, keys, timeout: float, *, stop: threading.Event | None = None) -> RunInfo:
+    """The run info the world serves (retried until ``timeout`` s pass while the world is still starting, or
+    ``stop`` is set); BusError when nobody serves it, MessageError when what is served is not a run info."""
+    return RunInfo.from_dict(get_json(session, keys.scenario, timeout=2.0, retry_until=time.monotonic() + timeout,
+                                      stop=stop))
 
 
-def get_json(session: zenoh.Session, key: str, *, timeout: float, retry_until: float | None = None) -> Any:
+def get_json(session: zenoh.Session, key: str, *, timeout: float, retry_until: float | None = None,
+             stop: threading.Event | None = None) -> Any:
     """The JSON payload of the first reply to ``get(key)``; retries until ``retry_until`` (monotonic) while no
-    queryable answers (a process that is still starting); BusError if none ever does."""
+    queryable answers (a process that is still starting); BusError if none ever does, or once ``stop`` is set."""
     while True:
+        if stop is not None and stop.is_set():
+            raise BusError(f"stopped while waiting for {key}")
         for reply in session.get(key, timeout=timeout):
             if reply.ok is not None:
                 try:
@@ -145,4 +149,7 @@ def get_json(session: zenoh.Session, key: str, *, timeout: float, retry_until: f
                     raise BusError(f"{key}: reply is not JSON: {exc}") from None
         if retry_until is None or time.monotonic() >= retry_until:
             raise BusError(f"nobody answers {key} (is the world process running on this router and run id?)")
-        time.sleep(0.1)  # polling a queryable that is not up yet; bounded by retry_until
+        if stop is not None:
+            stop.wait(0.1)  # polling a queryable that is not up yet; bounded by retry_until
+        else:
+            time.sleep(0.1)  # polling a queryable that is not up yet; bounded by retry_until

@@ -1,0 +1,92 @@
+"""Stopping a process cleanly: on SIGINT/SIGTERM, and when the orchestrator that started it dies.
+
+A Python signal handler runs between two bytecodes of the main thread, possibly inside another handler or while
+the main thread holds a lock: a handler that takes a lock (``threading.Event.set`` does) can deadlock when a second
+signal arrives while the first is handled. Here the handler only assigns an attribute; a watcher thread turns that
+into an :class:`threading.Event` the process waits on.
+
+The same thread watches the parent: the orchestrator names itself in ``VORONAV_PARENT_PID`` when it spawns a child,
+and a child whose parent has gone (it was re-parented: ``kill -9`` of the orchestrator, which also hosts the
+router) stops as if signalled, and exits hard ``PARENT_GRACE`` s later if its clean stop has not finished by then
+(its router is gone with the parent, so nothing it waits for may come).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+PARENT_ENV = "VORONAV_PARENT_PID"
+POLL = 0.05  # s between looks at the flag and at the parent
+PARENT_GRACE = 1.5  # s a child has to stop cleanly once its parent is gone, then it exits hard
+EXIT_ORPHANED = 130  # the exit code of a child whose parent died (it was, in effect, interrupted)
+
+
+class StopSignal:
+    """Set by SIGINT/SIGTERM or by the parent's death; :attr:`event` is set (from a thread) soon after."""
+
+    def __init__(self, *, parent_pid: int | None = None, poll: float = POLL,
+                 parent_grace: float = PARENT_GRACE) -> None:
+        self.requested = False  # set by the handler: a plain assignment, nothing that can block
+        self.orphaned = False
+        self.event = threading.Event()
+        self.parent_pid = parent_pid if parent_pid is not None else _parent_from_env()
+        self._poll = poll
+        self._grace = parent_grace
+        self._previous: dict[int, object] = {}
+        threading.Thread(target=self._watch, name="voronav-stop", daemon=True).start()
+
+    def __call__(self) -> bool:
+        return self.requested or self.event.is_set()
+
+    def is_set(self) -> bool:
+        return self()
+
+    def install(self) -> StopSignal:
+        """Handle SIGINT and SIGTERM (main thread only; elsewhere nothing is installed)."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def restore(self) -> None:
+        """Put back the handlers :meth:`install` replaced."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def _handler(self, _signum, _frame) -> None:
+        self.requested = True
+
+    def _parent_gone(self) -> bool:
+        return self.parent_pid is not None and os.getppid() != self.parent_pid
+
+    def _watch(self) -> None:
+        while not self.event.wait(self._poll):
+            if self._parent_gone():
+                self.orphaned = True
+                self.event.set()
+                # the clean stop gets PARENT_GRACE s; the daemon thread then ends the process
+                threading.Event().wait(self._grace)
+                os._exit(EXIT_ORPHANED)
+            if self.requested:
+                self.event.set()
+        # set from elsewhere (or by a signal): still watch the parent, so a hung clean stop cannot outlive it
+        while not self._parent_gone():
+            threading.Event().wait(self._poll)
+        self.orphaned = True
+        threading.Event().wait(self._grace)
+        os._exit(EXIT_ORPHANED)
+
+
+def _parent_from_env() -> int | None:
+    raw = os.environ.get(PARENT_ENV)
+    if not raw:
+        return None
+    try:
+        pid = int(raw)
+    except ValueError:
+        return None
+    # started by an orchestrator that has already died: the watcher sees it at once
+    return pid if pid > 0 else None
