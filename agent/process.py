@@ -21,10 +21,19 @@ import zenoh
 
 from voronav.agent.core import build_agent_core
 from voronav.agent.stepper import AgentStepper
-from voronav.world.bus import BusError, Inbox, fetch_run_info, open_session
+from voronav.world.bus import BusError, Inbox, fetch_run_info, is_result_of, open_session
 from voronav.world.defaults import WORLD_WAIT
 from voronav.world.keys import Keys, cells_in_disk
-from voronav.world.messages import Beacon, MessageError, RunInfo, RunMode, Tick, decode_cell_batch_for, encode
+from voronav.world.messages import (
+    Beacon,
+    MessageError,
+    RunInfo,
+    RunMode,
+    Tick,
+    check_in_run,
+    decode_cell_batch_for,
+    encode,
+)
 from voronav.world.scenario import scenario_from_dict
 
 BATCH_WAIT = 10.0  # lockstep: longest wait for a tick's cell batches before answering without them (s)
@@ -51,6 +60,7 @@ class AgentShell:
         if spec is None:
             ids = sorted(a.id for a in sc.agents)
             raise BusError(f"robot {robot} is not in the run's scenario (ids {ids[0]}..{ids[-1]})")
+        self.robots = frozenset(int(a.id) for a in sc.agents)
         self.realtime = info.mode == RunMode.REALTIME
         self.dt = sc.dt
         self.cell_size = info.cell_size
@@ -66,7 +76,7 @@ class AgentShell:
         self.stop = threading.Event()
         self.pub = session.declare_publisher(keys.step(self.robot), congestion_control=zenoh.CongestionControl.BLOCK)
         self.tick_sub = session.declare_subscriber(keys.tick(self.robot), self._on_tick)
-        self.end_sub = session.declare_subscriber(keys.result, lambda _s: self._finish())
+        self.end_sub = session.declare_subscriber(keys.result, self._on_result)
         self.world_sub = session.liveliness().declare_subscriber(keys.alive_world, self._on_world)
         self._resubscribe(spec.start[0], spec.start[1])
         self.token = session.liveliness().declare_token(keys.alive_agent(self.robot))
@@ -80,6 +90,12 @@ class AgentShell:
         if sample.kind == zenoh.SampleKind.DELETE:  # the world is gone: so is the run
             self._finish()
 
+    def _on_result(self, sample) -> None:
+        if is_result_of(sample.payload, self.keys.run):  # only this run's summary ends the agent
+            self._finish()
+        else:
+            self.inbox.drop("result")
+
     def _on_tick(self, sample) -> None:
         tick = self.inbox.decode(sample, Tick, where="tick")
         if tick is None:
@@ -87,16 +103,29 @@ class AgentShell:
         if tick.robot != self.robot:
             self.inbox.drop("tick for another robot")
             return
+        try:
+            check_in_run(tick, self.robots)
+        except MessageError:
+            self.inbox.drop("tick naming robots not in the run")
+            return
         self.ticks.put(tick)
 
     def _on_cell(self, sample) -> None:
         try:
             tick, cx, cy, mine = decode_cell_batch_for(bytes(sample.payload), self.robot)
+            for b in mine:  # envelope-valid but naming robots not in the run, or not robots at all: malformed
+                check_in_run(b, self.robots)
+            if (cx, cy) != self.keys.cell_of_key(str(sample.key_expr)):
+                raise MessageError(f"cell ({cx}, {cy}) sent on another cell's key")
         except MessageError:
             self.inbox.drop("cell")
             return
         with self.cond:
-            self.batches.setdefault(tick, {})[(cx, cy)] = mine
+            # the first batch of a cell for a tick is the one (the world sends one): a second is dropped
+            if (cx, cy) in self.batches.setdefault(tick, {}):
+                self.inbox.drop("second cell batch")
+                return
+            self.batches[tick][(cx, cy)] = mine
             self.cond.notify_all()
 
     # ------------------------------------------------------------------ subscriptions

@@ -89,9 +89,12 @@ class ReservationTable:
     """
 
     def __init__(
-        self, corridor_ids: Iterable[int], *, max_lease: float = 120.0, remember: int = 4096
+        self, corridor_ids: Iterable[int], *, max_lease: float = 120.0, remember: int = 4096,
+        robots: Iterable[int] | None = None
     ) -> None:
-        """A table with no bookings over the given corridors; ReservationError on bad arguments."""
+        """A table with no bookings over the given corridors; ReservationError on bad arguments. ``robots``: the
+        run's robot ids (a request for any other robot is an ERROR reply); None accepts any id >= 0."""
+        self.robots: frozenset[int] | None = None if robots is None else frozenset(int(r) for r in robots)
         ids = list(corridor_ids)
         for c in ids:
             if not _is_int(c):
@@ -162,6 +165,8 @@ class ReservationTable:
             return "empty request_id"
         if not _is_int(req.robot) or req.robot < 0:
             return f"bad robot id {req.robot!r} (must be an integer >= 0)"
+        if self.robots is not None and req.robot not in self.robots:
+            return f"robot {req.robot} is not in this run"
         if req.op not in OPS:
             return f"unknown op {req.op!r} (expected one of {', '.join(OPS)})"
         if not _is_int(req.corridor) or req.corridor not in self._bookings:

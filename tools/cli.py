@@ -374,7 +374,8 @@ def cmd_reservation(args: argparse.Namespace) -> int:
     from voronav.reservation.service import serve
 
     stop = _install_stop()
-    return serve(args.run, args.connect, stop=stop, timeout=args.timeout, log=lambda m: print(m, flush=True))
+    return serve(args.run, args.connect, stop=stop, timeout=args.timeout, journal=args.journal,
+                 log=lambda m: print(m, flush=True))
 
 
 def _csv_list(conv, name: str):
@@ -621,6 +622,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reservation", help="the corridor reservation service of one run")
     p.add_argument("--timeout", type=_positive_float, default=WORLD_WAIT,
                    help=f"s to wait for the world (default {WORLD_WAIT:g})")
+    p.add_argument("--journal", metavar="FILE",
+                   help="journal every change here (fsynced before each reply) and recover from it when it exists; "
+                        "voronav run always gives one (RUN.logs/reservation.journal)")
     _bus_args(p)
     p.set_defaults(func=cmd_reservation)
 

@@ -32,6 +32,7 @@ from voronav.world.messages import MessageError, Progress, RunMode, RunSummary, 
 from voronav.world.scenario import Scenario, scenario_to_dict
 
 GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
+MAX_SERVICE_RESTARTS = 20  # a service that keeps dying is not restarted for ever
 MEMORY_EVERY = 2.0  # s between samples of the agent processes' memory
 MEMORY_PER_SAMPLE = 16  # agents read per sample, in turn: reading /proc is ~ms per process under load, and this
 # process hosts the router
@@ -121,11 +122,12 @@ class Children:
 
     def __init__(self, logs: Path) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
+        self.exited: list[tuple[str, subprocess.Popen]] = []  # restarted children's earlier processes
         self.logs = logs
         self._files = []
 
-    def spawn(self, name: str, args: list[str]) -> subprocess.Popen:
-        out = open(self.logs / f"{name}.log", "wb")
+    def spawn(self, name: str, args: list[str], *, append: bool = False) -> subprocess.Popen:
+        out = open(self.logs / f"{name}.log", "ab" if append else "wb")
         self._files.append(out)
         # the user's working directory is inherited and every path the children get is absolute, so a run works
         # from any folder and with any install (nothing resolves against the package's location)
@@ -133,6 +135,12 @@ class Children:
                                 stdin=subprocess.DEVNULL, env=child_env(), start_new_session=True)
         self.procs[name] = proc
         return proc
+
+    def respawn(self, name: str, args: list[str]) -> subprocess.Popen:
+        """Start ``name`` again (its output appended to its log); the old process, which has exited, is kept in
+        :attr:`exited` for its exit code."""
+        self.exited.append((name, self.procs.pop(name)))
+        return self.spawn(name, args, append=True)
 
     def terminate(self, names: list[str], grace: float = GRACE) -> None:
         """SIGTERM to these children, wait up to ``grace``, then SIGKILL whoever is left."""
@@ -200,7 +208,9 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     def on_result(sample) -> None:
         try:
             summary = RunSummary.from_dict(json.loads(bytes(sample.payload)))
-        except (ValueError, MessageError):  # not the world's summary: ignored
+        except (ValueError, TypeError, MessageError):  # not the world's summary: ignored
+            return
+        if summary.run != run:  # another run's, or a forgery naming none
             return
         result.append(summary)
         done.set()
@@ -232,9 +242,11 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     t_spawn = time.monotonic()
     rss: dict[int, float] = {}
     pss: dict[int, float] = {}
+    restarts = 0
     try:
         common = ["--run", run, "--connect", endpoint]
-        children.spawn("reservation", ["reservation", *common])
+        service_args = ["reservation", *common, "--journal", str(logs / "reservation.journal")]
+        children.spawn("reservation", service_args)
         world_args = ["world", "--resolved", str(resolved), *common, "--mode", opts.mode, "--mcap", str(mcap),
                       "--start-timeout", str(opts.start_timeout), "--agent-timeout", str(opts.agent_timeout),
                       *opts.extra_world_args]
@@ -265,6 +277,13 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
             if world.poll() is not None:
                 done.wait(2.0)  # its result may still be on the way
                 break
+            service = children.procs["reservation"]
+            if service.poll() is not None and restarts < MAX_SERVICE_RESTARTS:
+                # supervised: a dead service is restarted from its journal (the world waits for it meanwhile)
+                restarts += 1
+                log(f"voronav: the reservation service exited ({service.returncode}); restart {restarts} "
+                    f"from its journal")
+                children.respawn("reservation", service_args)
             done.wait(0.2)
         if interrupted.is_set() or not done.is_set():
             children.terminate([name for name in children.procs if name != "world"])
@@ -284,6 +303,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         variant=sc.planner.variant, mode=opts.mode, runner="processes")
     if interrupted.is_set():
         summary = summary.replace(interrupted=True)
+    summary = summary.replace(extra={**summary.extra, "service_restarts": restarts})
     if summary.ok or (summary.interrupted and mcap.exists()):
         summary = summary.replace(mcap=str(shown))
     else:

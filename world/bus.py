@@ -17,7 +17,7 @@ from typing import Any
 import zenoh
 
 from voronav.world.errors import RunNotMadeError, VoronavError
-from voronav.world.messages import MessageError, RunInfo, decode
+from voronav.world.messages import MessageError, RunInfo, RunSummary, decode
 
 _ENDPOINT = re.compile(r"^(tcp|udp|quic|tls)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):(\d+)$")
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")  # zenoh's errors end with the Rust source line
@@ -153,3 +153,12 @@ def get_json(session: zenoh.Session, key: str, *, timeout: float, retry_until: f
             stop.wait(0.1)  # polling a queryable that is not up yet; bounded by retry_until
         else:
             time.sleep(0.1)  # polling a queryable that is not up yet; bounded by retry_until
+
+
+def is_result_of(payload: bytes, run: str) -> bool:
+    """True when ``payload`` is the JSON summary of run ``run`` (what ends the processes of a run)."""
+    try:
+        summary = RunSummary.from_dict(json.loads(bytes(payload)))
+    except (ValueError, TypeError, MessageError):
+        return False
+    return summary.run == run

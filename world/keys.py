@@ -110,6 +110,16 @@ class Keys:
                 return int(parts[i + 1])
         raise KeyExprError(f"no robot id in key {key!r}")
 
+    def cell_of_key(self, key: str) -> tuple[int, int] | None:
+        """(cx, cy) of a ``.../cell/<cx>/<cy>`` key; None when it is not one."""
+        parts = str(key).split("/")
+        if len(parts) >= 3 and parts[-3] == "cell":
+            try:
+                return int(parts[-2]), int(parts[-1])
+            except ValueError:
+                return None
+        return None
+
     def corridor_of(self, key: str) -> int:
         """The corridor id in ``.../reservation/corridor/<id>``; KeyExprError when there is none."""
         last = str(key).rsplit("/", 1)[-1]

@@ -526,6 +526,51 @@ def decode_cell_batch_for(data: bytes, robot: int) -> tuple[int, int, int, list[
     return tick, cx, cy, mine
 
 
+def check_in_run(msg, robots: frozenset[int] | set[int], *, sender: int | None = None) -> None:
+    """MessageError unless a decoded message makes sense in a run of ``robots``: every robot id it names is one
+    of them (and ``sender`` where the key it came on names one), radii are positive, statuses and waits known.
+    Envelope-valid messages that fail this count as malformed, like those that do not decode."""
+
+    def robot(rid: int, what: str) -> None:
+        if rid not in robots:
+            raise MessageError(f"{what}: robot {rid} is not in this run")
+
+    if isinstance(msg, Beacon):
+        robot(msg.robot, "beacon")
+        if sender is not None and msg.robot != sender:
+            raise MessageError(f"beacon of robot {msg.robot} sent as robot {sender}")
+        if not 0.0 < msg.radius < 100.0:
+            raise MessageError(f"beacon of robot {msg.robot}: radius {msg.radius} is not a robot's")
+        if msg.status not in RobotStatus._value2member_map_:
+            raise MessageError(f"beacon of robot {msg.robot}: unknown status {msg.status}")
+        for other in msg.waits_on:
+            robot(other, f"beacon of robot {msg.robot}: waits_on")
+        if len(msg.aim) % 2:
+            raise MessageError(f"beacon of robot {msg.robot}: aim is not a list of x, y pairs")
+    elif isinstance(msg, ReservationRequest):
+        robot(msg.robot, "reservation request")
+        if sender is not None and msg.robot != sender:
+            raise MessageError(f"reservation request for robot {msg.robot} sent as robot {sender}")
+    elif isinstance(msg, StepReply):
+        robot(msg.robot, "step")
+        if sender is not None and msg.robot != sender:
+            raise MessageError(f"step of robot {msg.robot} sent as robot {sender}")
+        check_in_run(msg.beacon, robots, sender=msg.robot)
+        for req in msg.requests:
+            check_in_run(req, robots, sender=msg.robot)
+        for other in msg.wait_on:
+            robot(other, f"step of robot {msg.robot}: wait_on")
+        if msg.wait not in WaitKind._value2member_map_:
+            raise MessageError(f"step of robot {msg.robot}: unknown wait {msg.wait}")
+    elif isinstance(msg, Tick):
+        robot(msg.robot, "tick")
+        for rep in msg.replies:
+            robot(rep.robot, "tick: reservation reply")
+    elif isinstance(msg, RequestBatch):
+        for req in msg.requests:
+            check_in_run(req, robots)
+
+
 def _build(cls, values, where):
     """A ``cls`` from its field list, every field checked; ``where`` names it in errors (str or a callable)."""
     checkers = _CHECKERS[cls]

@@ -35,6 +35,7 @@ from voronav.world.keys import KeyExprError, Keys, cell_size_for
 from voronav.world.messages import (
     ERROR,
     EndReason,
+    MessageError,
     Progress,
     ReplyBatch,
     RequestBatch,
@@ -43,6 +44,7 @@ from voronav.world.messages import (
     RunMode,
     RunSummary,
     StepReply,
+    check_in_run,
     encode,
 )
 from voronav.world.recording import scene_every
@@ -60,6 +62,8 @@ class WorldOptions:
     start_timeout: float = START_TIMEOUT  # s for every agent and the service to become live
     agent_timeout: float = AGENT_TIMEOUT  # lockstep: s to wait for a tick's replies before declaring a robot dead
     service_timeout: float = 5.0  # s to wait for the reservation service's answer
+    # lockstep: s to wait for a reservation service that is down (restarting) before answering "unavailable"
+    service_wait: float = 60.0
     stall_window: float = STALL_WINDOW
     telemetry: bool = True
     meta: dict[str, Any] = field(default_factory=dict)
@@ -92,6 +96,8 @@ class WorldShell:
         self.log = log
         self.on_progress = on_progress
         self.ids = [int(a.id) for a in scenario.agents]
+        self.id_set = frozenset(self.ids)
+        self.service_outages = 0  # times the world found the service down and waited for it
         self.inbox = Inbox()
         self.cond = threading.Condition()
         self.steps: dict[int, dict[int, StepReply]] = {}
@@ -130,8 +136,13 @@ class WorldShell:
             robot = self.keys.robot_of(str(sample.key_expr))
         except KeyExprError:
             robot = -1
-        if robot != step.robot or robot not in self.ids:
+        if robot != step.robot or robot not in self.id_set:
             self.inbox.drop("step from the wrong key")
+            return
+        try:  # the ids inside (beacon, requests, waits) are the key's robot and robots of the run
+            check_in_run(step, self.id_set, sender=robot)
+        except MessageError:
+            self.inbox.drop("step naming other robots")
             return
         with self.cond:
             self.steps.setdefault(step.tick, {})[robot] = step
@@ -180,18 +191,44 @@ class WorldShell:
                 self.cond.wait(min(left, 0.5))
             return sorted(want - self.live)
 
-    def _service(self, d: Deliveries) -> ReplyBatch:
-        batch = RequestBatch(d.t, d.requests)
+    def _ask_service(self, batch: RequestBatch) -> ReplyBatch | None:
         try:
             for reply in self.session.get(self.keys.reservation, payload=encode(batch),
                                           timeout=self.opts.service_timeout):
                 if reply.ok is None:
                     continue
                 out = self.inbox.decode(reply.ok, ReplyBatch, where="service reply")
-                if out is not None and len(out.replies) == len(d.requests):
+                if out is not None and len(out.replies) == len(batch.requests):
                     return out
         except zenoh.ZError as exc:  # the session is closing
             self.log(f"voronav world: reservation query failed: {zenoh_reason(exc)}")
+        return None
+
+    def _service(self, d: Deliveries) -> ReplyBatch:
+        """The service's replies to this tick's requests. In lockstep a service that is down (its liveliness token
+        gone, or no answer) is waited for, up to ``service_wait`` s, and asked again: the orchestrator restarts it
+        from its journal, and a request it journaled before dying gets the same reply again (request ids make
+        requests idempotent), so sim time does not run on without it."""
+        batch = RequestBatch(d.t, d.requests)
+        out = self._ask_service(batch)
+        if out is not None:
+            return out
+        if self.opts.mode == RunMode.LOCKSTEP:
+            self.service_outages += 1
+            self.log(f"voronav world: the reservation service did not answer at t = {d.t:g}; waiting up to "
+                     f"{self.opts.service_wait:g} s for it")
+            deadline = time.monotonic() + self.opts.service_wait
+            while out is None and not self.stop.is_set() and time.monotonic() < deadline:
+                with self.cond:
+                    self.cond.wait_for(lambda: self.service_live or self.stop.is_set(),
+                                       timeout=max(0.0, min(1.0, deadline - time.monotonic())))
+                if self.service_live:
+                    out = self._ask_service(batch)
+                    if out is None:
+                        self.stop.wait(0.1)  # a token up a moment before the queryable: bounded by deadline
+            if out is not None:
+                self.log(f"voronav world: the reservation service answers again (t = {d.t:g})")
+                return out
         self.service_failures += 1
         errors = [ReservationReply(r.robot, d.t, r.request_id, ERROR, r.corridor, r.direction, r.start, r.end,
                                    reason="reservation service unavailable") for r in d.requests]
@@ -336,6 +373,7 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
                 runner=RUNNER, run=run, mcap=str(opts.mcap) if opts.mcap else None,
                 extra={"time_limit": scenario.time_limit, "malformed": shell.inbox.total,
                        "malformed_by_key": dict(shell.inbox.dropped), "service_failures": shell.service_failures,
+                       "service_outages": shell.service_outages,
                        "world_ready_after": live_at,
                        **shell.timing_summary()})
             if recorder is not None:

@@ -39,25 +39,43 @@ def _wait(pred, timeout=20.0):
     return False
 
 
+class Service:
+    """The service in a thread of the test process, on a router of its own (robots 0..7 in the run)."""
+
+    def __init__(self, journal=None) -> None:
+        self.router, self.endpoint = open_router()
+        self.keys = Keys("svc-test")
+        info = RunInfo(run=self.keys.run, scenario=scenario_to_dict(load_scenario("env1", agents=8)),
+                       mode=RunMode.LOCKSTEP, cell_size=12.0, subscribe_radius=6.7).to_json()
+        self.q = self.router.declare_queryable(self.keys.scenario, lambda query: query.reply(self.keys.scenario, info))
+        self.journal = journal
+        self.logs: list[str] = []
+        self.start()
+
+    def start(self) -> None:
+        self.stop = threading.Event()
+        self.th = threading.Thread(target=serve, args=(self.keys.run, self.endpoint), daemon=True,
+                                   kwargs={"stop": self.stop, "log": self.logs.append, "journal": self.journal})
+        self.th.start()
+        assert _wait(lambda: len(list(self.router.liveliness().get(self.keys.alive_service, timeout=1.0))) > 0, 60)
+
+    def halt(self) -> None:
+        self.stop.set()
+        self.th.join(timeout=10)
+        assert not self.th.is_alive()
+        assert _wait(lambda: not list(self.router.liveliness().get(self.keys.alive_service, timeout=1.0)))
+
+    def close(self) -> None:
+        self.halt()
+        self.q.undeclare()
+        self.router.close()
+
+
 @pytest.fixture
 def service():
-    router, endpoint = open_router()
-    keys = Keys("svc-test")
-    info = RunInfo(run=keys.run, scenario=scenario_to_dict(load_scenario("env1", agents=2)),
-                   mode=RunMode.LOCKSTEP, cell_size=12.0, subscribe_radius=6.7).to_json()
-    q = router.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, info))
-    stop = threading.Event()
-    logs = []
-    th = threading.Thread(target=serve, args=(keys.run, endpoint), kwargs={"stop": stop, "log": logs.append},
-                          daemon=True)
-    th.start()
-    assert _wait(lambda: len(list(router.liveliness().get(keys.alive_service, timeout=1.0))) > 0, 60)
-    yield router, endpoint, keys
-    stop.set()
-    th.join(timeout=10)
-    assert not th.is_alive()
-    q.undeclare()
-    router.close()
+    svc = Service()
+    yield svc.router, svc.endpoint, svc.keys
+    svc.close()
 
 
 def _ask(session, keys, msg):
@@ -68,7 +86,8 @@ def _ask(session, keys, msg):
 
 def _state(session, keys, corridor="*"):
     key = keys.all_corridors if corridor == "*" else keys.corridor(corridor)
-    return [json.loads(bytes(r.ok.payload)) for r in session.get(key, timeout=5.0) if r.ok is not None]
+    return sorted((json.loads(bytes(r.ok.payload)) for r in session.get(key, timeout=5.0) if r.ok is not None),
+                  key=lambda st: st["corridor"])
 
 
 def test_book_deny_state_and_errors(service):
@@ -115,3 +134,64 @@ def test_bookings_of_an_agent_whose_liveliness_is_gone_are_released(service):
     token.undeclare()
     robot.close()
     assert _wait(lambda: _state(router, keys, 3)[0]["status"] == "free")
+
+
+def _batch(session, keys, t, *reqs):
+    reply = _ask(session, keys, RequestBatch(t, list(reqs)))
+    return reply.err, (decode(bytes(reply.ok.payload), ReplyBatch) if reply.ok is not None else None)
+
+
+def test_robots_outside_the_run_and_clocks_that_jump_are_refused(service):
+    router, _, keys = service
+    _, out = _batch(router, keys, 1.0, ReservationRequest(999, 1, 1.0, "f", BOOK, 0, FORWARD, 1.0, 9.0),
+                    ReservationRequest(1, 1, 1.0, "g", BOOK, 1, FORWARD, 1.0, 9.0))
+    assert out.replies[0].status == ERROR and "not in this run" in out.replies[0].reason
+    assert out.replies[1].status == GRANTED
+    # a batch far ahead of the world's clock would expire every booking at once: refused whole
+    err, out = _batch(router, keys, 1e9, ReservationRequest(2, 1, 1e9, "h", BOOK, 2, FORWARD, 1e9, 1e9 + 5))
+    assert out is None and "ahead of the world's clock" in json.loads(bytes(err.payload))["error"]
+    err, out = _batch(router, keys, 0.5, ReservationRequest(2, 2, 0.5, "i", BOOK, 2, FORWARD, 0.5, 5.0))
+    assert out is None and "before the service's" in json.loads(bytes(err.payload))["error"]
+    state = {s["corridor"]: s for s in _state(router, keys)}
+    assert [h["robot"] for h in state[1]["holders"]] == [1] and state[0]["status"] == "free"
+    assert state[2]["status"] == "free" and state[1]["t"] == 1.0  # the clock did not move
+
+
+def test_a_result_that_is_not_this_runs_summary_does_not_end_the_service(service):
+    router, _, keys = service
+    for junk in (b"x", json.dumps({"ok": True, "run": "another-run"}).encode(), b"{}"):
+        router.put(keys.result, junk)
+    time.sleep(0.5)  # the service would have seen them by now (what is asserted is that it is still there)
+    assert list(router.liveliness().get(keys.alive_service, timeout=1.0))
+    ok = decode(bytes(_ask(router, keys, ReservationRequest(1, 9, 0.0, "z", BOOK, 4, FORWARD, 0.0, 3.0)).ok
+                      .payload), ReservationReply)
+    assert ok.status == GRANTED
+
+
+def test_a_restarted_service_recovers_exactly_its_journal(tmp_path):
+    journal = tmp_path / "reservation.journal"
+    svc = Service(journal=str(journal))
+    try:
+        router, keys = svc.router, svc.keys
+        _, first = _batch(router, keys, 1.0, ReservationRequest(1, 1, 1.0, "a", BOOK, 0, FORWARD, 1.0, 30.0),
+                          ReservationRequest(2, 1, 1.0, "b", BOOK, 1, BACKWARD, 1.0, 30.0))
+        _, second = _batch(router, keys, 2.0, ReservationRequest(3, 1, 2.0, "c", BOOK, 0, BACKWARD, 2.0, 20.0))
+        assert [r.status for r in first.replies + second.replies] == [GRANTED, GRANTED, DENIED]
+        before = _state(router, keys)
+        svc.halt()  # a kill -9 loses no more: each record is fsynced before its reply
+        svc.start()
+        assert any("recovered 2 journal records" in line for line in svc.logs)
+        assert _state(router, keys) == before
+        # a grant the dead service gave still holds: the other direction is denied, and a resend of an old
+        # request gets its old answer (the remembered replies came back too)
+        _, again = _batch(router, keys, 3.0, ReservationRequest(4, 1, 3.0, "d", BOOK, 1, FORWARD, 3.0, 9.0),
+                          ReservationRequest(1, 1, 1.0, "a", BOOK, 0, FORWARD, 1.0, 30.0))
+        assert again.replies[0].status == DENIED and again.replies[0].holder == 2
+        assert again.replies[1] == first.replies[0]
+    finally:
+        svc.close()
+    from voronav.reservation.journal import replay
+
+    rec = replay(journal, list(range(5)), robots=range(8))
+    assert rec.records == 3 and not rec.torn and rec.now == 3.0
+    assert rec.table.status(1, 3.0)["holders"][0]["robot"] == 2 and rec.table.status(0, 3.0)["direction"] == FORWARD
