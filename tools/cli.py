@@ -57,6 +57,21 @@ def _positive_float(text: str) -> float:
 def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", required=True, help="the run id (voronav run prints it; all processes share it)")
     p.add_argument("--connect", required=True, metavar="ENDPOINT", help="the Zenoh router, e.g. tcp/10.0.0.5:7447")
+    p.add_argument("--auth", metavar="FLEET.json", help="log in with this process's credentials from the fleet "
+                   "auth file (`voronav auth new`) the router serves")
+
+
+def _login(args: argparse.Namespace, role: str) -> None:
+    """With ``--auth``: this process logs in as ``role`` (its credentials go into its environment, where
+    ``open_session`` finds them); the file must be for this run."""
+    if not getattr(args, "auth", None):
+        return
+    from voronav.world.auth import FleetAuth
+
+    auth = FleetAuth.from_file(args.auth)
+    if auth.run != args.run:
+        raise VoronavError(f"--auth {args.auth}: the file is for run {auth.run!r}, not {args.run!r}")
+    os.environ.update(auth.env(role))
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
@@ -322,7 +337,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     run_id = args.run
     mcap, png = _output_paths(args, Path("runs") / f"{run_id or 'RUN'}.mcap")
-    opts = FleetOptions(mode=args.mode, mcap=mcap if args.output else None, connect=args.connect, run=run_id)
+    auth = None
+    if args.auth:
+        from voronav.world.auth import FleetAuth
+
+        if not args.connect:
+            raise VoronavError("--auth goes with --connect (the embedded router makes its own credentials)")
+        auth = FleetAuth.from_file(args.auth)
+        if run_id and run_id != auth.run:
+            raise VoronavError(f"--run {run_id}: the --auth file is for run {auth.run!r}")
+        run_id = auth.run
+    opts = FleetOptions(mode=args.mode, mcap=mcap if args.output else None, connect=args.connect, run=run_id,
+                        auth=auth, open_bus=args.open_bus)
     with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
         sc = _ready(sc, bar)
         bar.starting("starting the processes")
@@ -354,6 +380,7 @@ def cmd_world(args: argparse.Namespace) -> int:
         sc = _ready(_resolve_scenario(args))
     else:
         raise VoronavError("name a scenario (env1, env2 or a .toml) or pass --resolved FILE")
+    _login(args, "world")
     stop = _install_stop()
     opts = WorldOptions(mode=args.mode, mcap=Path(args.mcap) if args.mcap else None,
                         start_timeout=args.start_timeout, agent_timeout=args.agent_timeout)
@@ -365,6 +392,7 @@ def cmd_world(args: argparse.Namespace) -> int:
 def cmd_agent(args: argparse.Namespace) -> int:
     from voronav.agent.process import run_agent
 
+    _login(args, f"agent-{args.id}")
     stop = _install_stop()
     return run_agent(args.id, args.run, args.connect, timeout=args.timeout, stop=stop,
                      log=lambda m: print(m, flush=True))
@@ -373,6 +401,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_reservation(args: argparse.Namespace) -> int:
     from voronav.reservation.service import serve
 
+    _login(args, "service")
     stop = _install_stop()
     return serve(args.run, args.connect, stop=stop, timeout=args.timeout, journal=args.journal,
                  log=lambda m: print(m, flush=True))
@@ -476,16 +505,34 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     from voronav.world.bus import zenoh_config, zenoh_reason
 
+    extra, how = None, "open: any client may join (give --auth FLEET.json to admit one run's processes only)"
+    if args.auth:
+        import tempfile
+
+        from voronav.world.auth import FleetAuth
+
+        auth = FleetAuth.from_file(args.auth)
+        extra = auth.router_config(Path(tempfile.mkdtemp(prefix="voronav-router-")) / "users.txt")
+        how = f"authenticated: run {auth.run} only, {len(auth.agents)} robots, each process to its role"
     stop = _install_stop()
     try:
-        session = zenoh.open(zenoh_config(mode="router", listen=args.listen))
+        session = zenoh.open(zenoh_config(mode="router", listen=args.listen, extra=extra))
     except zenoh.ZError as exc:  # zenoh says why (port taken, bad address)
         raise RunNotMadeError(f"cannot listen on {args.listen}: {zenoh_reason(exc)}") from None
     with session:
-        print(f"voronav router: listening on {args.listen} (Ctrl-C to stop)", flush=True)
+        print(f"voronav router: listening on {args.listen}, {how} (Ctrl-C to stop)", flush=True)
         while not stop.wait(0.5):
             pass
     return 0
+
+
+def cmd_auth_new(args: argparse.Namespace) -> int:
+    from voronav.world.auth import FleetAuth
+
+    path = FleetAuth.new(args.run, range(args.agents)).to_file(args.output)
+    print(f"wrote {path} (run {args.run}, robots 0..{args.agents - 1}; readable by you only): serve it with "
+          f"`voronav router --auth {path}` and run with `voronav run ... --connect ENDPOINT --auth {path}`")
+    return EXIT_MADE
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -582,7 +629,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inprocess", action="store_true", help="step every core in this process instead")
     p.add_argument("--connect", metavar="ENDPOINT", help="use this Zenoh router (tcp/HOST:PORT) instead of an "
                    "embedded one")
-    p.add_argument("--run", help="run id (default: scenario-agents-time-random)")
+    p.add_argument("--run", help="run id (default: scenario-agents-time-random, or the --auth file's)")
+    p.add_argument("--auth", metavar="FLEET.json", help="with --connect: the fleet auth file the router serves "
+                   "(`voronav router --auth`); without it a --connect run goes unauthenticated, with a warning. The "
+                   "embedded router always authenticates, with credentials made for the run")
+    p.add_argument("--open-bus", action="store_true", help="no authentication or access control on the bus "
+                   "(to measure what they cost; any client could forge the run's messages)")
     p.add_argument("-o", "--output", metavar="RUN.mcap", help="the recording (default runs/<run>.mcap; in-process "
                    "runs/<scenario>-<N>-inprocess.mcap)")
     p.add_argument("--png", metavar="PATHS.png", help="the picture of every robot's path (default: next to the "
@@ -684,7 +736,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="a Zenoh router for runs spread over several machines")
     p.add_argument("--listen", default="tcp/0.0.0.0:7447", metavar="ENDPOINT",
                    help="where to listen (default tcp/0.0.0.0:7447)")
+    p.add_argument("--auth", metavar="FLEET.json", help="admit only this fleet file's run, each process to what "
+                   "its role may do (`voronav auth new`)")
     p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("auth", help="credentials for an authenticated bus")
+    asub = p.add_subparsers(dest="auth_command", required=True)
+    q = asub.add_parser("new", help="a fleet auth file: a run id, its robots, a password per process (owner-only)")
+    q.add_argument("--run", required=True, help="the run id the file is for")
+    q.add_argument("--agents", type=_positive_int, required=True, help="robots 0..N-1")
+    q.add_argument("-o", "--output", required=True, metavar="FLEET.json", help="where to write it")
+    q.set_defaults(func=cmd_auth_new)
 
     p = sub.add_parser("report", help="recompute a run's metrics from its MCAP file, or print its tables")
     p.add_argument("mcap", help="the run's .mcap file")

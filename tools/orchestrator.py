@@ -25,6 +25,7 @@ from pathlib import Path
 import zenoh
 
 from voronav.tools.signals import PARENT_ENV, StopSignal
+from voronav.world.auth import AuthError, FleetAuth, agent_role
 from voronav.world.bus import BusError, open_session, zenoh_config, zenoh_reason
 from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
 from voronav.world.keys import KeyExprError, Keys, check_run_id
@@ -60,16 +61,29 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def open_router(attempts: int = 5) -> tuple[zenoh.Session, str]:
-    """An embedded Zenoh router listening on a free loopback port, and its endpoint."""
+def open_router(attempts: int = 5, *, auth: FleetAuth | None = None,
+                dictionary: Path | None = None) -> tuple[zenoh.Session, str]:
+    """An embedded Zenoh router listening on a free loopback port, and its endpoint. With ``auth`` it admits only
+    that run's processes, each to what its role may do (``world/auth.py``); ``dictionary`` is where the router's
+    password file goes (owner-only)."""
     last: Exception | None = None
+    extra = None
+    if auth is not None:
+        extra = auth.router_config(dictionary if dictionary is not None else _private_file("zenoh-users.txt"))
     for _ in range(attempts):
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         try:
-            return zenoh.open(zenoh_config(mode="router", listen=endpoint)), endpoint
+            return zenoh.open(zenoh_config(mode="router", listen=endpoint, extra=extra)), endpoint
         except zenoh.ZError as exc:  # the port was taken in between: try another
             last = exc
     raise BusError(f"cannot open an embedded Zenoh router on 127.0.0.1: {zenoh_reason(last) if last else '?'}")
+
+
+def _private_file(name: str) -> Path:
+    """A path in a new folder only this user can read."""
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix="voronav-")) / name
 
 
 def default_run_id(sc: Scenario) -> str:
@@ -99,6 +113,10 @@ class FleetOptions:
     start_timeout: float = START_TIMEOUT
     agent_timeout: float = AGENT_TIMEOUT
     logs: Path | None = None  # folder for the children's output (default: next to the MCAP)
+    # the bus's credentials: None makes them for the embedded router (always authenticated); with ``connect``,
+    # the fleet file's (the router must serve the same one); ``open_bus`` runs without (an open router)
+    auth: FleetAuth | None = None
+    open_bus: bool = False
     extra_world_args: list[str] = field(default_factory=list)
 
 
@@ -126,21 +144,24 @@ class Children:
         self.logs = logs
         self._files = []
 
-    def spawn(self, name: str, args: list[str], *, append: bool = False) -> subprocess.Popen:
+    def spawn(self, name: str, args: list[str], *, append: bool = False,
+              env: dict[str, str] | None = None) -> subprocess.Popen:
+        """Start ``voronav ARGS`` as child ``name``; ``env``: more environment (its credentials)."""
         out = open(self.logs / f"{name}.log", "ab" if append else "wb")
         self._files.append(out)
         # the user's working directory is inherited and every path the children get is absolute, so a run works
         # from any folder and with any install (nothing resolves against the package's location)
         proc = subprocess.Popen([sys.executable, "-m", "voronav", *args], stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, env=child_env(), start_new_session=True)
+                                stdin=subprocess.DEVNULL, env={**child_env(), **(env or {})},
+                                start_new_session=True)
         self.procs[name] = proc
         return proc
 
-    def respawn(self, name: str, args: list[str]) -> subprocess.Popen:
+    def respawn(self, name: str, args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
         """Start ``name`` again (its output appended to its log); the old process, which has exited, is kept in
         :attr:`exited` for its exit code."""
         self.exited.append((name, self.procs.pop(name)))
-        return self.spawn(name, args, append=True)
+        return self.spawn(name, args, append=True, env=env)
 
     def terminate(self, names: list[str], grace: float = GRACE) -> None:
         """SIGTERM to these children, wait up to ``grace``, then SIGKILL whoever is left."""
@@ -184,7 +205,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     lattice = scenario_lattice(sc)  # also warms the lattice cache for the agents
     check_reachable(sc, lattice)
     sc = with_time_limit(sc, lattice)  # every process runs the same, resolved scenario
-    run = check_run_id(opts.run) if opts.run else default_run_id(sc)
+    run = check_run_id(opts.run) if opts.run else opts.auth.run if opts.auth else default_run_id(sc)
     keys = Keys(run)
     shown = Path(opts.mcap) if opts.mcap else Path("runs") / f"{run}.mcap"  # as the user named it
     mcap = shown.absolute()
@@ -193,12 +214,27 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     resolved = logs / "scenario.json"
     resolved.write_text(json.dumps(scenario_to_dict(sc)))
     router = None
+    auth = opts.auth
+    if auth is not None and auth.run != run:
+        raise AuthError(f"the fleet auth file is for run {auth.run!r}, not {run!r}")
+    if auth is not None and set(auth.agents) != {a.id for a in sc.agents}:
+        raise AuthError(f"the fleet auth file of run {auth.run} names robots {list(auth.agents)[:5]}..., the "
+                        f"scenario has {len(sc.agents)} robots with other ids")
     if opts.connect:
         endpoint = opts.connect
-        session = open_session(endpoint)
+        if auth is None and not opts.open_bus:
+            log(f"voronav: warning: the router at {endpoint} is used without authentication: any client on it can "
+                f"forge this run's messages (serve a fleet file with `voronav router --auth FILE` and pass "
+                f"--auth FILE here)")
+        session = open_session(endpoint, credentials=auth.credentials("orchestrator") if auth else None)
     else:
-        router, endpoint = open_router()
+        if auth is None and not opts.open_bus:
+            auth = FleetAuth.new(run, [a.id for a in sc.agents])
+        router, endpoint = open_router(auth=auth, dictionary=logs / "zenoh-users.txt")
         session = router
+
+    def creds(role: str) -> dict[str, str] | None:
+        return auth.env(role) if auth is not None else None
     result: list[RunSummary] = []
     done = threading.Event()
     live: set[int] = set()
@@ -246,16 +282,16 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     try:
         common = ["--run", run, "--connect", endpoint]
         service_args = ["reservation", *common, "--journal", str(logs / "reservation.journal")]
-        children.spawn("reservation", service_args)
+        children.spawn("reservation", service_args, env=creds("service"))
         world_args = ["world", "--resolved", str(resolved), *common, "--mode", opts.mode, "--mcap", str(mcap),
                       "--start-timeout", str(opts.start_timeout), "--agent-timeout", str(opts.agent_timeout),
                       *opts.extra_world_args]
-        children.spawn("world", world_args)
+        children.spawn("world", world_args, env=creds("world"))
         for a in sc.agents:
             if interrupted.is_set():
                 break
             children.spawn(f"agent-{a.id}", ["agent", "--id", str(a.id), *common,
-                                             "--timeout", str(opts.start_timeout)])
+                                             "--timeout", str(opts.start_timeout)], env=creds(agent_role(a.id)))
         world = children.procs["world"]
         next_sample = time.monotonic()
         sample_at = 0
@@ -283,7 +319,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
                 restarts += 1
                 log(f"voronav: the reservation service exited ({service.returncode}); restart {restarts} "
                     f"from its journal")
-                children.respawn("reservation", service_args)
+                children.respawn("reservation", service_args, env=creds("service"))
             done.wait(0.2)
         if interrupted.is_set() or not done.is_set():
             children.terminate([name for name in children.procs if name != "world"])

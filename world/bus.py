@@ -69,8 +69,11 @@ def probe_router(endpoint: str, timeout: float = PROBE_TIMEOUT) -> None:
         raise RouterUnreachableError(f"cannot reach the Zenoh router at {endpoint}: {reason.lower()}") from None
 
 
-def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode: str = "client") -> zenoh.Config:
-    """A session config: ``mode`` client (connects to ``connect``) or router (listens on ``listen``)."""
+def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode: str = "client",
+                 credentials: tuple[str, str] | None = None, extra: dict[str, str] | None = None) -> zenoh.Config:
+    """A session config: ``mode`` client (connects to ``connect``) or router (listens on ``listen``);
+    ``credentials`` (user, password) to log in with; ``extra`` more config keys as JSON5 values (a router's
+    authentication and access control, ``world/auth.py``)."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -83,19 +86,33 @@ def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode:
     if mode == "client":
         # fail fast when the router is not there instead of retrying for ever
         conf.insert_json5("connect/timeout_ms", "5000")
+    if credentials is not None:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": credentials[0], "password": credentials[1]}))
+    for key, value in (extra or {}).items():
+        conf.insert_json5(key, value)
     return conf
 
 
-def open_session(connect: str, *, probe: bool = True) -> zenoh.Session:
-    """A client session on the router at ``connect``; RouterUnreachableError (one line) when it cannot be
-    reached. ``probe`` first checks that the port accepts a connection (fast, clear failure)."""
+def open_session(connect: str, *, probe: bool = True, credentials: tuple[str, str] | None = None) -> zenoh.Session:
+    """A client session on the router at ``connect``, logged in with ``credentials`` (default: those the
+    orchestrator put in this process's environment, if any); RouterUnreachableError (one line) when it cannot be
+    reached or refuses the login. ``probe`` first checks that the port accepts a connection (fast, clear
+    failure)."""
+    from voronav.world.auth import credentials_from_env
+
+    creds = credentials if credentials is not None else credentials_from_env()
     if probe:
         probe_router(connect)
     else:
         check_endpoint(connect)
     try:
-        return zenoh.open(zenoh_config(connect=connect))
+        return zenoh.open(zenoh_config(connect=connect, credentials=creds))
     except zenoh.ZError as exc:
+        if probe:  # the port answers, so the router turned the session down
+            how = f"as {creds[0]!r} (wrong credentials, or another run's router)" if creds else \
+                "without credentials (it requires a login: give the fleet auth file with --auth FILE)"
+            raise RouterUnreachableError(f"the Zenoh router at {connect} did not accept a session {how}: "
+                                         f"{zenoh_reason(exc)}") from None
         raise RouterUnreachableError(f"cannot reach the Zenoh router at {connect}: {zenoh_reason(exc)}") from None
 
 

@@ -2,17 +2,37 @@
 
 from __future__ import annotations
 
+import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 
+import numpy as np
 import pytest
 
 from tests.e2e.conftest import alive, child_pids
+from voronav.tools.inprocess import run_inprocess
 from voronav.tools.orchestrator import child_env, free_port
+from voronav.tools.runfile import load_run
+from voronav.world.bus import BusError, open_session
+from voronav.world.keys import Keys
+from voronav.world.messages import (
+    BOOK,
+    FORWARD,
+    RELEASE,
+    Beacon,
+    CellBatch,
+    RequestBatch,
+    ReservationRequest,
+    StepReply,
+    encode,
+)
+from voronav.world.scenario import load_scenario
 
 
 def _start_run(tmp_path, agents: int = 4) -> tuple[subprocess.Popen, list[int]]:
@@ -127,3 +147,156 @@ def test_a_burst_of_20_signals_ends_a_fleet_run_and_every_child(tmp_path):
         for p in kids:
             if alive(p):
                 os.kill(p, signal.SIGKILL)
+
+
+# ---------------------------------------------------------------------------------------------- forgeries
+def _router(auth_file) -> tuple[subprocess.Popen, str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", "voronav", "router", "--listen", endpoint, "--auth", str(auth_file)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=child_env(),
+                            start_new_session=True)
+    _wait_line(proc, "listening")
+    return proc, endpoint
+
+
+def _forge(session, keys, robots, stop) -> dict[str, int]:
+    """Every forgery of issue 13's table, again and again until ``stop``: what got an answer."""
+    answered = {"reservation": 0, "corridor state": 0}
+    forged_step = encode(StepReply(3, 5, 0.5, 1.0, 3.0, Beacon(3, 9, 0.5, 0.0, 0.0, 0.0, 1.0, 0.0, 0.3), [], None,
+                                   0.0, 0, 0, 0, 0, [], [], []))
+    garbage_cell = encode(CellBatch(5, 0.5, 0, 0, [Beacon(999, 1, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.3)], [[0, 1]]))
+    while not stop.is_set():
+        session.put(keys.result, b"x")
+        session.put(keys.step(3), forged_step)
+        session.put(keys.cell(0, 0), garbage_cell)
+        for req in (ReservationRequest(999, 1, 0.0, "f-999", BOOK, 0, FORWARD, 0.0, 100.0),
+                    ReservationRequest(robots[1], 1, 0.0, "f-rel", RELEASE, 0, FORWARD, 0.0, 0.0)):
+            answered["reservation"] += sum(r.ok is not None for r in session.get(keys.reservation, payload=encode(req),
+                                                                                 timeout=0.5))
+        batch = RequestBatch(1e9, [ReservationRequest(robots[0], 2, 1e9, "f-t", BOOK, 1, FORWARD, 1e9, 1e9 + 9)])
+        answered["reservation"] += sum(r.ok is not None for r in session.get(keys.reservation, payload=encode(batch),
+                                                                             timeout=0.5))
+        stop.wait(0.2)
+    return answered
+
+
+def test_an_insider_with_a_robots_credentials_cannot_forge_anything(tmp_path):
+    """On an authenticated router the strongest outsider is a robot's own login: it tries every forgery of the
+    issue's table for the whole run. None is delivered, and the run is the undisturbed one (lockstep: the same
+    trajectories as in-process). A client without credentials cannot even connect."""
+    from voronav.world.auth import FleetAuth
+
+    sc = load_scenario("env1", agents=4)
+    auth_file = FleetAuth.new("forge-test", [a.id for a in sc.agents]).to_file(tmp_path / "fleet.json")
+    auth = FleetAuth.from_file(auth_file)
+    router, endpoint = _router(auth_file)
+    mcap = tmp_path / "forge.mcap"
+    try:
+        with pytest.raises(BusError, match="without credentials"):
+            open_session(endpoint)
+        run = subprocess.Popen([sys.executable, "-m", "voronav", "run", "env1", "--agents", "4", "--connect",
+                                endpoint, "--auth", str(auth_file), "-o", str(mcap), "--quiet", "--json"],
+                               cwd=tmp_path, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               start_new_session=True)
+        with open_session(endpoint, credentials=auth.credentials("agent-0")) as attacker:
+            stop = threading.Event()
+            answered: dict = {}
+            th = threading.Thread(target=lambda: answered.update(_forge(attacker, Keys(auth.run), [0, 1], stop)),
+                                  daemon=True)
+            th.start()
+            try:
+                out, err = run.communicate(timeout=300)
+            finally:
+                stop.set()
+                th.join(timeout=30)
+                if run.poll() is None:
+                    run.kill()
+                    run.wait()
+    finally:
+        router.kill()
+        router.wait()
+    assert run.returncode == 0, err.decode()[-2000:]
+    assert answered == {"reservation": 0, "corridor state": 0}
+    doc = json.loads(out.decode().strip().splitlines()[-1])
+    assert doc["success_rate"] == 1.0 and doc["malformed"] == 0  # nothing forged even reached the world
+    got = load_run(mcap)
+    ref = run_inprocess(sc)
+    np.testing.assert_array_equal(got.states["x"], ref.poses[:, :, 0])
+    np.testing.assert_array_equal(got.states["y"], ref.poses[:, :, 1])
+
+
+# ---------------------------------------------------------------------------------------------- service kills
+def _cmdline(pid: int) -> str:
+    try:
+        return open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _opposite_ends_inside(run, corridors) -> list[tuple[int, float]]:
+    """(corridor, t) whenever two robots that entered one corridor from its two ends are inside it together,
+    from the recorded poses."""
+    from shapely import contains_xy
+
+    xs, ys = run.states["x"], run.states["y"]
+    bad = []
+    for c in corridors:
+        a, b = np.asarray(c.ends[0]), np.asarray(c.ends[1])
+        inside = contains_xy(c.line.buffer(c.width / 2, cap_style="flat"), xs, ys)  # (T, N)
+        entered_from = np.zeros(xs.shape[1], int)  # 0 outside; 1: end a; 2: end b
+        for k in range(xs.shape[0]):
+            for i in np.flatnonzero(inside[k] & (entered_from == 0)):
+                p = np.array([xs[k, i], ys[k, i]])
+                entered_from[i] = 1 if np.hypot(*(p - a)) <= np.hypot(*(p - b)) else 2
+            entered_from[~inside[k]] = 0
+            if (entered_from == 1).any() and (entered_from == 2).any():
+                bad.append((c.id, float(run.times[k])))
+    return bad
+
+
+def test_the_service_killed_at_several_moments_is_restarted_from_its_journal(tmp_path):
+    """kill -9 of the reservation service three times during an env1 run of 10 robots: the orchestrator restarts
+    it from its journal each time, each restart recovers every record written before, every robot arrives, and
+    the recorded poses never show two robots inside one corridor from opposite ends."""
+    from voronav.reservation.journal import read_records
+    from voronav.world.corridors import scenario_corridors
+
+    mcap = tmp_path / "kills.mcap"
+    logs = mcap.with_suffix(".logs")
+    proc = subprocess.Popen([sys.executable, "-m", "voronav", "run", "env1", "--agents", "10", "--quiet", "--json",
+                             "-o", str(mcap)], cwd=tmp_path, env=child_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    at_kill = []
+    try:
+        deadline = time.monotonic() + 300
+        kills = 0
+        next_kill = 0.0
+        journal = logs / "reservation.journal"
+        while proc.poll() is None and time.monotonic() < deadline and kills < 3:
+            time.sleep(0.1)  # polling for the next moment to kill at (bounded by deadline)
+            # a moment with bookings in place: a few more journal records than at the last kill, seconds later
+            if time.monotonic() < next_kill or len(read_records(journal)[0]) < (at_kill[-1] if at_kill else 0) + 4:
+                continue
+            svc = [p for p in child_pids(proc.pid) if " reservation " in _cmdline(p) and alive(p)]
+            if not svc:
+                continue
+            os.kill(svc[0], signal.SIGKILL)
+            while alive(svc[0]):
+                time.sleep(0.01)  # bounded: a killed process is reaped at once
+            at_kill.append(len(read_records(logs / "reservation.journal")[0]))
+            kills += 1
+            next_kill = time.monotonic() + 3.0
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err.decode()[-2000:]
+    assert len(at_kill) == 3 and at_kill[0] > 0
+    doc = json.loads(out.decode().strip().splitlines()[-1])
+    assert doc["success_rate"] == 1.0 and doc["service_restarts"] == 3 and doc["service_failures"] == 0
+    log = (logs / "reservation.log").read_text()
+    recovered = [int(m) for m in re.findall(r"recovered (\d+) journal records", log)]
+    assert recovered == at_kill, (recovered, at_kill)
+    run = load_run(mcap)
+    assert _opposite_ends_inside(run, scenario_corridors(load_scenario("env1", agents=10))) == []
