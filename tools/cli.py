@@ -566,6 +566,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     m["mcap"] = str(args.mcap)
     m["end_reason"] = run.summary.get("end_reason")
     m["interrupted"] = run.summary.get("end_reason") == EndReason.INTERRUPTED or bool(run.summary.get("interrupted"))
+    if run.cut_short:
+        m["cut_short"], m["cut_at"] = True, run.cut_at
+        print(f"voronav: {args.mcap} was cut short at t = {run.cut_at:g} s: the world did not finish it (a crash or "
+              f"kill -9); these metrics are up to then", file=sys.stderr)
     sc = run.scenario
     _print_metrics(m, f"{args.mcap}: {sc.name}, {len(sc.agents)} agents, variant {m['variant']} "
                       f"(recomputed from the recording)")

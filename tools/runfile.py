@@ -51,6 +51,12 @@ class RunData:
     requests: list[dict]
     replies: list[dict]
     summary: dict[str, Any] = field(default_factory=dict)
+    cut_short: bool = False  # the file has no summary: the world did not finish it (a crash, kill -9)
+
+    @property
+    def cut_at(self) -> float:
+        """The sim time of the last recorded state."""
+        return float(self.times[-1])
 
     @property
     def poses(self) -> np.ndarray:
@@ -195,46 +201,27 @@ def load_run(path: str | Path) -> RunData:
     Reads both layouts: the steps from the per-robot ``/robot/<id>/step`` topics (JSON) or, in older
     recordings, the one ``/agent/step`` topic (msgpack); each message is decoded by its channel's encoding.
     The ground truth is ``/world/state`` (exact; ``/robot/<id>/state`` is a rounded copy for Foxglove, not
-    read).
+    read). A file cut off by a crash (no summary section or footer: the seeking reader cannot open it) is read
+    again as a stream, up to its last whole chunk; :attr:`RunData.cut_short` says so (the world flushes a chunk
+    every 2 s of wall time, so that is about all a crash loses).
     """
     path = Path(path)
     try:
-        f = open(path, "rb")
-    except OSError as exc:
-        raise RunFileError(f"{path}: cannot open: {exc.strerror or exc}") from None
-    config: dict[str, str] = {}
-    rows: list[dict] = []
-    lists: dict[str, list] = {EVENTS: [], STEP: [], PATH: [], BEACONS: [], REQUESTS: [], REPLIES: []}
-    summaries: list[dict] = []
-    route: dict[int, tuple[Any, list | None]] = {}  # channel id -> (decoder, where its messages go or None)
-    with f:
+        got = _read_records(path, seeking=True)
+    except RunFileError:
+        raise
+    except Exception:  # the mcap reader raises many types for a damaged file: try it as a stream
+        got = None
+    cut = got is None or got[4]
+    if got is None:
         try:
-            reader = make_reader(f)
-            for meta in reader.iter_metadata():
-                if meta.name == "config":
-                    config = dict(meta.metadata)
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                where = route.get(channel.id)
-                if where is None:
-                    topic, per_robot = channel.topic, robot_of_topic(channel.topic)
-                    if topic == STATE:
-                        dest = rows
-                    elif topic == SUMMARY:
-                        dest = summaries
-                    elif per_robot is not None and per_robot[1] == "step":
-                        dest = lists[STEP]
-                    else:
-                        dest = lists.get(topic)
-                    where = route[channel.id] = (_decoder(channel.message_encoding), dest)
-                decode, dest = where
-                if dest is not None and decode is not None:
-                    dest.append(decode(message.data))
+            got = _read_records(path, seeking=False)
         except RunFileError:
             raise
-        except Exception as exc:  # the mcap reader raises many types for a damaged file
-            if not rows:
-                raise RunFileError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
-            # a file cut short (crash): keep what was read
+        except Exception as exc:
+            raise RunFileError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+    config, rows, lists, summaries, torn = got
+    cut = cut or torn
     if "scenario" not in config:
         raise RunFileError(f"{path}: no voronav config metadata (is this a voronav run?)")
     if not rows:
@@ -248,7 +235,64 @@ def load_run(path: str | Path) -> RunData:
     return RunData(path, config, ids, np.asarray([r["t"] for r in rows], dtype=np.float64),
                    np.asarray([r["tick"] for r in rows], dtype=np.int64), states,
                    [r["touching"] for r in rows], lists[EVENTS], lists[STEP], lists[PATH], lists[BEACONS],
-                   lists[REQUESTS], lists[REPLIES], summaries[-1] if summaries else {})
+                   lists[REQUESTS], lists[REPLIES], summaries[-1] if summaries else {},
+                   cut_short=cut or not summaries)
+
+
+def _read_records(path: Path, *, seeking: bool):
+    """(config, state rows, lists by topic, summaries, cut short) of the file; the stream reader keeps what it
+    read before a torn end."""
+    from mcap.stream_reader import StreamReader
+
+    config: dict[str, str] = {}
+    rows: list[dict] = []
+    lists: dict[str, list] = {EVENTS: [], STEP: [], PATH: [], BEACONS: [], REQUESTS: [], REPLIES: []}
+    summaries: list[dict] = []
+    route: dict[int, tuple[Any, list | None]] = {}  # channel id -> (decoder, where its messages go or None)
+
+    def take(channel, data: bytes) -> None:
+        where = route.get(channel.id)
+        if where is None:
+            topic, per_robot = channel.topic, robot_of_topic(channel.topic)
+            if topic == STATE:
+                dest = rows
+            elif topic == SUMMARY:
+                dest = summaries
+            elif per_robot is not None and per_robot[1] == "step":
+                dest = lists[STEP]
+            else:
+                dest = lists.get(topic)
+            where = route[channel.id] = (_decoder(channel.message_encoding), dest)
+        decode, dest = where
+        if dest is not None and decode is not None:
+            dest.append(decode(data))
+
+    with open(path, "rb") as f:
+        if seeking:
+            reader = make_reader(f)
+            for meta in reader.iter_metadata():
+                if meta.name == "config":
+                    config = dict(meta.metadata)
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                take(channel, message.data)
+            return config, rows, lists, summaries, False
+        from mcap.records import Channel, Message, Metadata
+
+        channels: dict[int, Channel] = {}
+        torn = False
+        try:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+                if isinstance(rec, Metadata) and rec.name == "config":
+                    config = dict(rec.metadata)
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    take(channels[rec.channel_id], rec.data)
+        except RunFileError:
+            raise
+        except Exception:  # the torn end of a file cut off by a crash: what came before it stands
+            torn = True
+        return config, rows, lists, summaries, torn
 
 
 def recompute_metrics(run: RunData, *, stall_window: float | None = None) -> RunMetrics:

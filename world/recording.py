@@ -311,7 +311,7 @@ class RunRecorder:
     def _maybe_flush(self) -> None:
         now = time.monotonic()
         if now - self._last_flush >= self.flush_every:
-            self._file.flush()
+            self._writer.flush()  # ends the chunk in progress and writes it: a crash loses at most this interval
             self._last_flush = now
 
     # ------------------------------------------------------------------ the Sink protocol
