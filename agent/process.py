@@ -21,7 +21,7 @@ import zenoh
 
 from voronav.agent.core import build_agent_core
 from voronav.agent.stepper import AgentStepper
-from voronav.world.bus import BusError, Inbox, fetch_run_info, is_result_of, open_session
+from voronav.world.bus import BusError, Inbox, fetch_run_info, is_result_of, open_session, start_retry_until
 from voronav.world.defaults import WORLD_WAIT
 from voronav.world.keys import Keys, cells_in_disk
 from voronav.world.messages import (
@@ -210,7 +210,7 @@ def run_agent(robot: int, run: str, connect: str, *, timeout: float = WORLD_WAIT
               stop: threading.Event | None = None, log=print) -> int:
     """The agent process's main: exit code 0 at the run's end, 2 when it cannot join the run."""
     keys = Keys(run)
-    with open_session(connect) as session:
+    with open_session(connect, retry_until=start_retry_until(timeout), stop=stop) as session:
         try:
             info = fetch_run_info(session, keys, timeout, stop=stop)
             shell = AgentShell(session, keys, robot, info, log=log)

@@ -28,7 +28,7 @@ import zenoh
 
 from voronav.reservation.journal import Journal, JournalError, apply, replay
 from voronav.reservation.table import ReservationError, ReservationTable
-from voronav.world.bus import BusError, Inbox, fetch_run_info, is_result_of, open_session
+from voronav.world.bus import BusError, Inbox, fetch_run_info, is_result_of, open_session, start_retry_until
 from voronav.world.corridors import scenario_corridors
 from voronav.world.defaults import WORLD_WAIT
 from voronav.world.keys import KeyExprError, Keys
@@ -168,7 +168,7 @@ def serve(run: str, connect: str, *, stop: threading.Event | None = None, timeou
     ``journal``: the file to journal to (and to recover from, when it exists)."""
     keys = Keys(run)
     stop = stop or threading.Event()
-    with open_session(connect) as session:
+    with open_session(connect, retry_until=start_retry_until(timeout), stop=stop) as session:
         try:
             info = fetch_run_info(session, keys, timeout, stop=stop)
         except (BusError, MessageError) as exc:

@@ -16,11 +16,12 @@ from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT, WORLD_WAIT
 from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.messages import EndReason, RunMode, Variant
 
-EXIT_MADE, EXIT_BAD_INPUT, EXIT_NOT_MADE, EXIT_INTERRUPTED = 0, 2, 3, 130
+EXIT_MADE, EXIT_BAD_INPUT, EXIT_NOT_MADE, EXIT_DEGRADED, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 EXIT_CODES = f"""exit codes (every command):
   {EXIT_MADE:<4} made (a run's success rate is in its summary, not in the code)
   {EXIT_BAD_INPUT:<4} bad input: a file, option or value; the message names it
   {EXIT_NOT_MADE:<4} could not be made: a router unreachable, a process that never came up; the message names the logs
+  {EXIT_DEGRADED:<4} made but degraded: robots or the service lost, forgeries rejected, the world died
   {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C or SIGTERM); a run's partial summary and recording are kept"""
 
 VARIANT_CHOICES = tuple(Variant)
@@ -285,6 +286,10 @@ def _finish_run(sc, m: dict, mcap: Path | None, png: Path, args: argparse.Namesp
             print(f"wrote {m[key]}")
     if args.json:
         print(json.dumps(m))
+    if m.get("degraded") and not m.get("interrupted"):
+        print("voronav: the run is degraded, its result not to be trusted as the method's: "
+              + "; ".join(m["degraded"]), file=sys.stderr)
+        return EXIT_DEGRADED
     return EXIT_INTERRUPTED if m.get("interrupted") else EXIT_MADE
 
 
@@ -356,7 +361,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                        on_live=lambda live, n: bar.starting(f"{live}/{n} agents live"))
     m = fr.summary.to_dict()
     m["agents_live_after"] = fr.live_after
-    if not m.get("ok") and not m.get("interrupted"):
+    if not m.get("ok") and not m.get("interrupted") and not m.get("degraded"):
         raise RunNotMadeError(f"the run could not be made: {m.get('error', m.get('end_reason'))}")
     if not m.get("mcap"):  # interrupted before the world started recording
         print("voronav: interrupted before the run started; nothing was recorded", file=sys.stderr)
@@ -386,7 +391,8 @@ def cmd_world(args: argparse.Namespace) -> int:
                         start_timeout=args.start_timeout, agent_timeout=args.agent_timeout)
     summary = run_world(sc, args.run, args.connect, opts, stop=stop, log=lambda m: print(m, flush=True))
     print(json.dumps(summary.to_dict()), flush=True)
-    return EXIT_MADE if summary.ok else EXIT_INTERRUPTED if summary.interrupted else EXIT_NOT_MADE
+    return EXIT_MADE if summary.ok else EXIT_INTERRUPTED if summary.interrupted else \
+        EXIT_DEGRADED if summary.get("degraded") else EXIT_NOT_MADE
 
 
 def cmd_agent(args: argparse.Namespace) -> int:

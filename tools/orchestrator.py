@@ -30,6 +30,7 @@ from voronav.world.bus import BusError, open_session, zenoh_config, zenoh_reason
 from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
 from voronav.world.keys import KeyExprError, Keys, check_run_id
 from voronav.world.messages import MessageError, Progress, RunMode, RunSummary, decode
+from voronav.world.process import degrade
 from voronav.world.scenario import Scenario, scenario_to_dict
 
 GRACE = 10.0  # s a child gets to exit after SIGTERM before SIGKILL
@@ -194,6 +195,28 @@ class Children:
             f.close()
 
 
+def _without_result(sc: Scenario, run: str, opts: FleetOptions, mcap: Path, code: int | None,
+                    logs: Path) -> RunSummary:
+    """The summary when the world published none: a run that was never made, or a world that died mid-run, whose
+    recording (cut short, read back as far as it was flushed) gives the metrics up to its death."""
+    why = f"the world ended without a result (exit code {code}); see {logs / 'world.log'}"
+    if mcap.exists() and mcap.stat().st_size > 0:
+        from voronav.tools.runfile import RunFileError, load_run, recompute_metrics
+
+        try:
+            rec = load_run(mcap)
+        except RunFileError:
+            rec = None
+        if rec is not None:
+            metrics = recompute_metrics(rec).to_dict()
+            made = RunSummary.of_run(metrics, "world died", variant=sc.planner.variant, mode=opts.mode,
+                                     runner="processes", run=run,
+                                     extra={"cut_short": True, "cut_at": rec.cut_at, "time_limit": sc.time_limit})
+            return degrade(made, [f"the world died at t = {rec.cut_at:g} s (exit code {code}): its recording is "
+                                  f"cut short there"])
+    return RunSummary.not_made(why, run=run, variant=sc.planner.variant, mode=opts.mode, runner="processes")
+
+
 def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progress], None] | None = None,
               on_live: Callable[[int, int], None] | None = None,
               log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> FleetRun:
@@ -334,13 +357,13 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         interrupted.restore()
     codes = {name: p.returncode for name, p in children.procs.items()}
     pids = {name: p.pid for name, p in children.procs.items()}
-    summary = result[0] if result else RunSummary.not_made(
-        f"the world ended without a result (exit code {codes.get('world')}); see {logs / 'world.log'}", run=run,
-        variant=sc.planner.variant, mode=opts.mode, runner="processes")
+    summary = result[0] if result else _without_result(sc, run, opts, mcap, codes.get("world"), logs)
     if interrupted.is_set():
         summary = summary.replace(interrupted=True)
     summary = summary.replace(extra={**summary.extra, "service_restarts": restarts})
-    if summary.ok or (summary.interrupted and mcap.exists()):
+    if restarts >= MAX_SERVICE_RESTARTS:
+        summary = degrade(summary, [f"the reservation service died {restarts} times and was not restarted again"])
+    if summary.ok or summary.get("degraded") or (summary.interrupted and mcap.exists()):
         summary = summary.replace(mcap=str(shown))
     else:
         mcap.unlink(missing_ok=True)  # a run that was not made leaves only its logs behind

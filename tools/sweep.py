@@ -132,7 +132,7 @@ def run_one(sc: Scenario, run_id: str, mcap: Path | None, *, processes: bool = F
         from voronav.tools.orchestrator import FleetOptions, run_fleet
 
         fr = run_fleet(sc, FleetOptions(mcap=mcap or fleet_mcap))
-        if not fr.summary.ok:
+        if not fr.summary.ok and not fr.summary.get("degraded"):
             raise RunNotMadeError(f"{run_id}: the run could not be made: {fr.summary.error}")
         summary = fr.summary.to_dict()
         return ({k: summary.get(k) for k in METRICS}, str(summary.get("end_reason") or ""), "processes",

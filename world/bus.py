@@ -93,7 +93,34 @@ def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode:
     return conf
 
 
-def open_session(connect: str, *, probe: bool = True, credentials: tuple[str, str] | None = None) -> zenoh.Session:
+def open_session(connect: str, *, probe: bool = True, credentials: tuple[str, str] | None = None,
+                 retry_until: float | None = None, stop: threading.Event | None = None) -> zenoh.Session:
+    """:func:`connect_once`, retried with back-off (0.2 s doubling to 3 s) until ``retry_until`` (monotonic) or
+    ``stop``: hundreds of processes starting at once on a loaded machine may each take a few tries."""
+    delay = 0.2
+    while True:
+        try:
+            return connect_once(connect, probe=probe, credentials=credentials)
+        except RouterUnreachableError:
+            if retry_until is None or time.monotonic() + delay >= retry_until or (stop is not None and stop.is_set()):
+                raise
+        if stop is not None:
+            stop.wait(delay)
+        else:
+            time.sleep(delay)  # back-off between connection attempts, bounded by retry_until
+        delay = min(3.0, delay * 2)
+
+
+def start_retry_until(timeout: float) -> float | None:
+    """How long a process keeps trying to connect: until ``timeout`` s from now when an orchestrator spawned it
+    (its router exists; a failure is load), not at all when a user started it by hand (a wrong endpoint should
+    say so at once)."""
+    import os
+
+    return time.monotonic() + timeout if os.environ.get("VORONAV_PARENT_PID") else None
+
+
+def connect_once(connect: str, *, probe: bool = True, credentials: tuple[str, str] | None = None) -> zenoh.Session:
     """A client session on the router at ``connect``, logged in with ``credentials`` (default: those the
     orchestrator put in this process's environment, if any); RouterUnreachableError (one line) when it cannot be
     reached or refuses the login. ``probe`` first checks that the port accepts a connection (fast, clear

@@ -27,7 +27,7 @@ from typing import Any
 
 import zenoh
 
-from voronav.world.bus import Inbox, open_session, zenoh_reason
+from voronav.world.bus import Inbox, open_session, start_retry_until, zenoh_reason
 from voronav.world.corridors import scenario_corridors
 from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
 from voronav.world.fleet import STALL_WINDOW, Deliveries, FleetSim
@@ -51,6 +51,7 @@ from voronav.world.recording import scene_every
 from voronav.world.scenario import Scenario, scenario_to_dict
 
 RUNNER = "processes"  # the summary's runner: a fleet of processes over Zenoh
+LIVELINESS_GRACE = 3.0  # lockstep: s a robot's vanished liveliness token may take to come back (a flap)
 
 
 @dataclass
@@ -60,7 +61,8 @@ class WorldOptions:
     mode: RunMode = RunMode.LOCKSTEP
     mcap: Path | None = None
     start_timeout: float = START_TIMEOUT  # s for every agent and the service to become live
-    agent_timeout: float = AGENT_TIMEOUT  # lockstep: s to wait for a tick's replies before declaring a robot dead
+    agent_timeout: float = AGENT_TIMEOUT  # lockstep: the cap, s to wait for a live robot's reply before it is dead
+    agent_warn: float = 5.0  # lockstep: s of waiting for a tick's replies before the world says so
     service_timeout: float = 5.0  # s to wait for the reservation service's answer
     # lockstep: s to wait for a reservation service that is down (restarting) before answering "unavailable"
     service_wait: float = 60.0
@@ -103,7 +105,8 @@ class WorldShell:
         self.steps: dict[int, dict[int, StepReply]] = {}
         self.latest: dict[int, StepReply] = {}  # realtime: newest unused reply per robot
         self.live: set[int] = set()
-        self.gone: set[int] = set()
+        self.gone_at: dict[int, float] = {}  # robot -> when its liveliness token vanished (monotonic)
+        self.slow_ticks = 0  # lockstep ticks on which the world warned that it was still waiting
         self.service_live = False
         self.service_failures = 0
         self.timing: list[tuple[float, float, float]] = []  # per tick: publish, wait for replies, step (s)
@@ -158,9 +161,10 @@ class WorldShell:
         with self.cond:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.live.add(robot)
+                self.gone_at.pop(robot, None)  # back (a flap under load): not dead, unless already declared so
             else:
                 self.live.discard(robot)
-                self.gone.add(robot)
+                self.gone_at.setdefault(robot, time.monotonic())
             self.cond.notify_all()
 
     def _on_service_alive(self, sample: zenoh.Sample) -> None:
@@ -237,14 +241,27 @@ class WorldShell:
     def _collect(self, fleet: FleetSim, tick: int, deadline_wall: float | None) -> dict[int, StepReply]:
         with self.cond:
             if deadline_wall is None:  # lockstep: every live robot's reply to this tick
-                limit = time.monotonic() + self.opts.agent_timeout
+                # Slow is not dead: a robot whose liveliness token is up is waited for (a warning after
+                # agent_warn s) up to the agent_timeout cap; one whose token is gone and stays gone for
+                # LIVELINESS_GRACE s (a flap under load comes back) is dead; only the robots that fail count.
+                t0 = time.monotonic()
+                limit = t0 + self.opts.agent_timeout
+                warned = False
                 while not self.stop.is_set():
-                    for rid in sorted(self.gone):
-                        fleet.kill(rid, "liveliness lost")
+                    now = time.monotonic()
+                    for rid, since in sorted(self.gone_at.items()):
+                        if now - since >= LIVELINESS_GRACE:
+                            fleet.kill(rid, "liveliness lost")
                     need = [r for r in fleet.live_robots() if r not in self.steps.get(tick, {})]
                     if not need:
                         break
-                    left = limit - time.monotonic()
+                    if not warned and now - t0 >= self.opts.agent_warn:
+                        warned = True
+                        self.slow_ticks += 1
+                        self.log(f"voronav world: still waiting for robots {need[:10]} at tick {tick} after "
+                                 f"{now - t0:.0f} s (slow, not dead while their liveliness is up; the cap is "
+                                 f"{self.opts.agent_timeout:g} s)")
+                    left = limit - now
                     if left <= 0:
                         for rid in need:
                             self.log(f"voronav world: robot {rid} did not answer tick {tick} within "
@@ -261,7 +278,7 @@ class WorldShell:
                     if left <= 0:
                         break
                     self.cond.wait(left)
-                for rid in sorted(self.gone):
+                for rid in sorted(self.gone_at):
                     fleet.kill(rid, "liveliness lost")
                 got = {r: s for r, s in self.latest.items() if s.tick <= tick}
                 for r in got:
@@ -334,6 +351,31 @@ def _undeclare(entity) -> None:
         pass
 
 
+def degraded_reasons(summary: RunSummary) -> list[str]:
+    """Why a made run's result cannot be trusted as a run of the method: robots lost to their processes, a
+    reservation service that did not answer, forged or malformed messages that were rejected."""
+    reasons = []
+    died = int(summary.get("died") or 0)
+    if died:
+        reasons.append(f"{died} robots lost (their process died or stopped answering)")
+    failures = int(summary.get("service_failures") or 0)
+    if failures:
+        reasons.append(f"the reservation service did not answer {failures} times (its replies were errors)")
+    malformed = int(summary.get("malformed") or 0)
+    if malformed:
+        reasons.append(f"{malformed} malformed or forged messages rejected")
+    return reasons
+
+
+def degrade(summary: RunSummary, more: list[str] | tuple[str, ...] = ()) -> RunSummary:
+    """``summary`` marked degraded (``ok`` false, the reasons in ``degraded``) when it has reasons to be."""
+    reasons = [*summary.get("degraded", []), *(r for r in (*degraded_reasons(summary), *more)
+                                               if r not in summary.get("degraded", []))]
+    if not reasons or summary.interrupted:
+        return summary
+    return summary.replace(ok=False, extra={**summary.extra, "degraded": reasons})
+
+
 def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
               stop: threading.Event | None = None, log: Callable[[str], None] = print,
               on_progress: Callable[[Progress], None] | None = None) -> RunSummary:
@@ -343,7 +385,7 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
 
     keys = Keys(run)
     wall0 = time.perf_counter()
-    with open_session(connect) as session:
+    with open_session(connect, retry_until=start_retry_until(opts.start_timeout), stop=stop) as session:
         shell = WorldShell(session, keys, scenario, opts, log=log, on_progress=on_progress)
         if stop is not None:
             threading.Thread(target=lambda: (stop.wait(), shell.stop.set()), daemon=True).start()
@@ -373,9 +415,10 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
                 runner=RUNNER, run=run, mcap=str(opts.mcap) if opts.mcap else None,
                 extra={"time_limit": scenario.time_limit, "malformed": shell.inbox.total,
                        "malformed_by_key": dict(shell.inbox.dropped), "service_failures": shell.service_failures,
-                       "service_outages": shell.service_outages,
+                       "service_outages": shell.service_outages, "slow_ticks": shell.slow_ticks,
                        "world_ready_after": live_at,
                        **shell.timing_summary()})
+            summary = degrade(summary)
             if recorder is not None:
                 recorder.finish(summary.to_dict())
                 recorder = None

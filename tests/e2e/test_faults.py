@@ -300,3 +300,52 @@ def test_the_service_killed_at_several_moments_is_restarted_from_its_journal(tmp
     assert recovered == at_kill, (recovered, at_kill)
     run = load_run(mcap)
     assert _opposite_ends_inside(run, scenario_corridors(load_scenario("env1", agents=10))) == []
+
+
+def test_a_world_killed_mid_run_leaves_a_cut_recording_that_reports(tmp_path):
+    """kill -9 of the world: the orchestrator exits too (degraded, exit 4) with the metrics read back from the
+    recording up to the world's death, and `voronav report` reads the cut file and says when it was cut."""
+    mcap = tmp_path / "world-killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "voronav", "run", "env1", "--agents", "4", "--quiet", "--json",
+                             "-o", str(mcap)], cwd=tmp_path, env=child_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and not (mcap.exists() and mcap.stat().st_size > 200_000):
+            assert proc.poll() is None, proc.stderr.read().decode()
+            time.sleep(0.1)  # polling a file that grows as the run goes (bounded)
+        world = [p for p in child_pids(proc.pid) if " world " in _cmdline(p)]
+        assert len(world) == 1
+        time.sleep(2.5)  # a flush interval and more, so that what is killed has something flushed (bounded)
+        os.kill(world[0], signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 4, err.decode()[-2000:]
+    doc = json.loads(out.decode().strip().splitlines()[-1])
+    assert doc["end_reason"] == "world died" and doc["cut_short"] and not doc["ok"]
+    assert any("the world died" in why for why in doc["degraded"])
+    rep = subprocess.run([sys.executable, "-m", "voronav", "report", str(mcap), "--json"], capture_output=True,
+                         text=True, env=child_env(), timeout=120)
+    assert rep.returncode == 0 and "cut short at t = " in rep.stderr
+    assert json.loads(rep.stdout.strip().splitlines()[-1])["cut_at"] == pytest.approx(doc["cut_at"])
+
+
+def test_a_robot_that_is_slow_is_waited_for_not_declared_dead(fleet_factory):
+    """SIGSTOP one agent for 6 s mid-run (its liveliness stays up: the link lease is longer), then SIGCONT: the
+    lockstep world warns and waits, nobody dies, and the run is the undisturbed one."""
+    sc = load_scenario("env1", agents=4)
+    fleet = fleet_factory(sc)
+    assert fleet.progress.wait(120), "the run never started"
+    victim = fleet.pid("agent-2")
+    os.kill(victim, signal.SIGSTOP)
+    try:
+        time.sleep(6.0)  # the stall being tested (bounded)
+    finally:
+        os.kill(victim, signal.SIGCONT)
+    res = fleet.wait(300)
+    assert res["ok"] and res["died"] == 0 and res["slow_ticks"] >= 1 and res["success_rate"] == 1.0
+    assert "still waiting for robots [2]" in fleet.log("world")
+    np.testing.assert_array_equal(load_run(fleet.mcap).poses, run_inprocess(sc).poses)

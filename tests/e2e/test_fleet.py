@@ -149,7 +149,9 @@ def test_malformed_messages_are_counted_and_change_nothing(fleet_factory, room):
     assert len(replies) == 1 and replies[0].err is not None
     assert "not msgpack" in json.loads(bytes(replies[0].err.payload))["error"]
     res = fleet.wait(180)
-    assert res["ok"] and res["malformed"] >= len(junk) * 2
+    # counted, and the run is marked degraded for them (what it did is the undisturbed run all the same)
+    assert res["malformed"] >= len(junk) * 2 and not res["ok"]
+    assert any("malformed or forged" in why for why in res["degraded"])
     ref = run_inprocess(room)
     assert np.array_equal(ref.poses, load_run(fleet.mcap).poses)
 
@@ -184,7 +186,8 @@ def test_reservation_state_readable_with_plain_get_and_dead_agent_released(fleet
             fleet.done.wait(0.2)
     assert released, "the dead robot's bookings were not released"
     res = fleet.wait(300)
-    assert res["died"] == 1 and res["ok"]
+    assert res["died"] == 1 and not res["ok"] and res["degraded"] == ["1 robots lost (their process died or "
+                                                                    "stopped answering)"]
     codes = {n: p.returncode for n, p in fleet.children.procs.items()}
     assert codes.pop(f"agent-{holder}") == -signal.SIGKILL
     assert all(c == 0 for c in codes.values()), codes
