@@ -349,3 +349,33 @@ def test_a_robot_that_is_slow_is_waited_for_not_declared_dead(fleet_factory):
     assert res["ok"] and res["died"] == 0 and res["slow_ticks"] >= 1 and res["success_rate"] == 1.0
     assert "still waiting for robots [2]" in fleet.log("world")
     np.testing.assert_array_equal(load_run(fleet.mcap).poses, run_inprocess(sc).poses)
+
+
+def test_a_spawned_process_retries_connecting_until_the_router_is_up():
+    """A router that comes up 1.5 s late (a machine under load): the session opens on a later try."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    started: list = []
+
+    def later():
+        time.sleep(1.5)  # the late router being tested
+        import zenoh
+
+        from voronav.world.bus import zenoh_config
+
+        started.append(zenoh.open(zenoh_config(mode="router", listen=endpoint)))
+
+    th = threading.Thread(target=later, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(BusError):  # without retries: at once
+            open_session(endpoint)
+        assert time.monotonic() - t0 < 1.5
+        with open_session(endpoint, retry_until=time.monotonic() + 20) as session:
+            assert session is not None
+        assert time.monotonic() - t0 >= 1.5
+    finally:
+        th.join(timeout=10)
+        for r in started:
+            r.close()
