@@ -97,7 +97,6 @@ def child_env() -> dict[str, str]:
     fixed glibc mmap threshold so that the planner's large temporaries go back to the OS when freed (the
     dynamic threshold would keep them in the heap of every robot process)."""
     env = dict(os.environ)
-    env[PARENT_ENV] = str(os.getpid())  # a child whose orchestrator dies stops within seconds (tools/signals.py)
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
     env.setdefault("MALLOC_MMAP_THRESHOLD_", "131072")
@@ -153,7 +152,10 @@ class Children:
         # the user's working directory is inherited and every path the children get is absolute, so a run works
         # from any folder and with any install (nothing resolves against the package's location)
         proc = subprocess.Popen([sys.executable, "-m", "voronav", *args], stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, env={**child_env(), **(env or {})},
+                                stdin=subprocess.DEVNULL,
+                                # PARENT_ENV: a child whose orchestrator dies stops within seconds, and it retries
+                                # connecting to the router (which exists) until its start timeout
+                                env={**child_env(), PARENT_ENV: str(os.getpid()), **(env or {})},
                                 start_new_session=True)
         self.procs[name] = proc
         return proc
