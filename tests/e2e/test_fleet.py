@@ -190,6 +190,7 @@ def test_reservation_state_readable_with_plain_get_and_dead_agent_released(fleet
                                                                     "stopped answering)"]
     codes = {n: p.returncode for n, p in fleet.children.procs.items()}
     assert codes.pop(f"agent-{holder}") == -signal.SIGKILL
+    assert codes.pop("world") == 4  # degraded: a robot was lost
     assert all(c == 0 for c in codes.values()), codes
     run = load_run(fleet.mcap)
     died = [e for e in run.events if e["kind"] == "died"]
