@@ -24,10 +24,10 @@ from pathlib import Path
 
 import zenoh
 
-from voronav.tools.signals import PARENT_ENV, StopSignal
+from voronav.tools.signals import StopSignal
 from voronav.world.auth import AuthError, FleetAuth, agent_role
 from voronav.world.bus import BusError, open_session, zenoh_config, zenoh_reason
-from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
+from voronav.world.defaults import AGENT_TIMEOUT, PARENT_ENV, START_TIMEOUT
 from voronav.world.keys import KeyExprError, Keys, check_run_id
 from voronav.world.messages import MessageError, Progress, RunMode, RunSummary, decode
 from voronav.world.process import degrade

@@ -17,7 +17,8 @@ import os
 import signal
 import threading
 
-PARENT_ENV = "VORONAV_PARENT_PID"
+from voronav.world.defaults import PARENT_ENV
+
 POLL = 0.05  # s between looks at the flag and at the parent
 PARENT_GRACE = 1.5  # s a child has to stop cleanly once its parent is gone, then it exits hard
 EXIT_ORPHANED = 130  # the exit code of a child whose parent died (it was, in effect, interrupted)
@@ -63,20 +64,14 @@ class StopSignal:
         return self.parent_pid is not None and os.getppid() != self.parent_pid
 
     def _watch(self) -> None:
-        while not self.event.wait(self._poll):
-            if self._parent_gone():
-                self.orphaned = True
-                self.event.set()
-                # the clean stop gets PARENT_GRACE s; the daemon thread then ends the process
-                threading.Event().wait(self._grace)
-                os._exit(EXIT_ORPHANED)
-            if self.requested:
-                self.event.set()
-        # set from elsewhere (or by a signal): still watch the parent, so a hung clean stop cannot outlive it
+        # runs for the life of the process: a clean stop that hangs after a signal must not outlive the parent
         while not self._parent_gone():
+            if self.requested and not self.event.is_set():
+                self.event.set()
             threading.Event().wait(self._poll)
         self.orphaned = True
-        threading.Event().wait(self._grace)
+        self.event.set()
+        threading.Event().wait(self._grace)  # the clean stop gets PARENT_GRACE s; then the process ends here
         os._exit(EXIT_ORPHANED)
 
 

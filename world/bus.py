@@ -7,6 +7,7 @@ Every process is a client of one router (the orchestrator's embedded one, or any
 from __future__ import annotations
 
 import json
+import os
 import re
 import socket
 import threading
@@ -16,6 +17,7 @@ from typing import Any
 
 import zenoh
 
+from voronav.world.defaults import PARENT_ENV
 from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.messages import MessageError, RunInfo, RunSummary, decode
 
@@ -104,10 +106,7 @@ def open_session(connect: str, *, probe: bool = True, credentials: tuple[str, st
         except RouterUnreachableError:
             if retry_until is None or time.monotonic() + delay >= retry_until or (stop is not None and stop.is_set()):
                 raise
-        if stop is not None:
-            stop.wait(delay)
-        else:
-            time.sleep(delay)  # back-off between connection attempts, bounded by retry_until
+        _pause(delay, stop)  # back-off between connection attempts, bounded by retry_until
         delay = min(3.0, delay * 2)
 
 
@@ -115,9 +114,7 @@ def start_retry_until(timeout: float) -> float | None:
     """How long a process keeps trying to connect: until ``timeout`` s from now when an orchestrator spawned it
     (its router exists; a failure is load), not at all when a user started it by hand (a wrong endpoint should
     say so at once)."""
-    import os
-
-    return time.monotonic() + timeout if os.environ.get("VORONAV_PARENT_PID") else None
+    return time.monotonic() + timeout if os.environ.get(PARENT_ENV) else None
 
 
 def connect_once(connect: str, *, probe: bool = True, credentials: tuple[str, str] | None = None) -> zenoh.Session:
@@ -193,10 +190,12 @@ def get_json(session: zenoh.Session, key: str, *, timeout: float, retry_until: f
                     raise BusError(f"{key}: reply is not JSON: {exc}") from None
         if retry_until is None or time.monotonic() >= retry_until:
             raise BusError(f"nobody answers {key} (is the world process running on this router and run id?)")
-        if stop is not None:
-            stop.wait(0.1)  # polling a queryable that is not up yet; bounded by retry_until
-        else:
-            time.sleep(0.1)  # polling a queryable that is not up yet; bounded by retry_until
+        _pause(0.1, stop)  # polling a queryable that is not up yet; bounded by retry_until
+
+
+def _pause(seconds: float, stop: threading.Event | None) -> None:
+    """Wait ``seconds``, or less when ``stop`` is set meanwhile."""
+    (stop or threading.Event()).wait(seconds)
 
 
 def is_result_of(payload: bytes, run: str) -> bool:

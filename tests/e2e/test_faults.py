@@ -104,29 +104,33 @@ def test_a_burst_of_20_signals_never_hangs_the_router(seed):
 
 @pytest.mark.parametrize("command", ["reservation", "agent", "world"])
 def test_a_burst_of_20_signals_never_hangs_a_child_process(command, tmp_path):
-    """Each child of a run, waiting for a world that never comes (its longest wait), ends on a burst."""
-    port = free_port()
-    router = subprocess.Popen([sys.executable, "-m", "voronav", "router", "--listen", f"tcp/127.0.0.1:{port}"],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=child_env(),
-                              start_new_session=True)
+    """Each child of a run, in its wait for a run that never starts (its longest wait), ends on a burst."""
+    from voronav.tools.orchestrator import open_router
+
+    router, endpoint = open_router()
+    keys = Keys("burst")
+    asked = threading.Event()  # the agent and the service ask for the run info: answered by nobody
+    q = router.declare_queryable(keys.scenario, lambda _query: asked.set())
     extra = {"reservation": [], "agent": ["--id", "0"], "world": ["env1", "--agents", "2"]}[command]
+    proc = subprocess.Popen([sys.executable, "-m", "voronav", command, *extra, "--run", keys.run,
+                             "--connect", endpoint], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env=child_env(), start_new_session=True, cwd=tmp_path)
     try:
-        _wait_line(router, "listening")
-        proc = subprocess.Popen([sys.executable, "-m", "voronav", command, *extra, "--run", "burst",
-                                 "--connect", f"tcp/127.0.0.1:{port}"], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, env=child_env(), start_new_session=True, cwd=tmp_path)
-        try:
-            time.sleep(3.0)  # into its wait for the run (what is measured is the exit after the burst, bounded)
-            assert proc.poll() is None
-            _burst(proc)
-            assert proc.wait(timeout=15) in (0, 2, 3, 130)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        if command == "world":  # it serves the run info itself and waits for agents: its token says it is there
+            deadline = time.monotonic() + 60
+            while not list(router.liveliness().get(keys.alive_world, timeout=1.0)):
+                assert time.monotonic() < deadline and proc.poll() is None, "the world never came up"
+        else:
+            assert asked.wait(60), f"{command} never asked for the run info"
+        assert proc.poll() is None
+        _burst(proc)
+        assert proc.wait(timeout=15) in (0, 2, 3, 130)
     finally:
-        router.kill()
-        router.wait()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        q.undeclare()
+        router.close()
 
 
 def test_a_burst_of_20_signals_ends_a_fleet_run_and_every_child(tmp_path):
@@ -316,7 +320,9 @@ def test_a_world_killed_mid_run_leaves_a_cut_recording_that_reports(tmp_path):
             time.sleep(0.1)  # polling a file that grows as the run goes (bounded)
         world = [p for p in child_pids(proc.pid) if " world " in _cmdline(p)]
         assert len(world) == 1
-        time.sleep(2.5)  # a flush interval and more, so that what is killed has something flushed (bounded)
+        size = mcap.stat().st_size
+        while time.monotonic() < deadline and mcap.stat().st_size == size:
+            time.sleep(0.1)  # polling for the next flush, so that what is killed has flushed mid-run (bounded)
         os.kill(world[0], signal.SIGKILL)
         out, err = proc.communicate(timeout=60)
     finally:
