@@ -167,13 +167,19 @@ class AgentCore:
                                  params=cfg.gate) if self.variant.corridors else None
         self.resolver = DeadlockResolver(agent.id, cfg.robot_radius, cfg.deadlock,
                                          clearance=clearance.lookup if clearance is not None else None,
-                                         allowed=self.gate.allowed if self.gate is not None else lambda xy: True)
+                                         allowed=self.gate.allowed if self.gate is not None else lambda xy: True,
+                                         allowed_from=self.gate.allowed_from if self.gate is not None
+                                         else lambda start, xy: True)
         self.make_way = MakeWay(agent.id, cfg.robot_radius, self.goal,
                                 clearance.lookup if clearance is not None else None, cfg.make_way)
         self.last_replan = -math.inf
         self.seq = 0
         self.arrived = False
         self._asking: tuple[float, tuple[int, ...]] = (-math.inf, ())  # when it last waited on robots, on whom
+        # the driving robots that held it back last tick (its beacon names them too, with its aim) and, of those
+        # whose beacons name it in turn (a standoff), since when and where it stood then
+        self._held_by: tuple[float, tuple[int, ...]] = (-math.inf, ())
+        self._standoff: dict[int, tuple[float, float, float]] = {}
         self.last_cell: HalfPlanes | None = None  # the Buffered Voronoi Cell of the last tick (telemetry)
         self._orca: ORCAObstacles | None = None  # variant orca: the map's obstacles in RVO2, built on first use
 
@@ -296,6 +302,8 @@ class AgentCore:
         wait, wait_on, wait_corridor = self._wait(cell, nb, stop_index, queue)
         if flags.bvc:
             self._ask(t, nb, wait, wait_on)
+            if cfg.deadlock.standoff and not flags.orca:
+                self._check_standoff(t, pose, nb, wait, wait_on)
         telemetry = Telemetry(tracker.path_id, tracker.progress, len(nb), self.waiting, stop_index,
                               (float(target[0]), float(target[1])), wait, wait_on, wait_corridor)
         return Action(Command(self.id, self.seq, t, v, w), beacon, tuple(requests), telemetry)
@@ -324,11 +332,53 @@ class AgentCore:
         elif before and t - since > p.ask_hold:
             self._asking = (since, ())
 
+    def _check_standoff(self, t: float, pose: np.ndarray, nb: Neighbours, wait: WaitKind,
+                        wait_on: tuple[int, ...]) -> None:
+        """A standoff: a driving robot holds this one back (any wait kind) and its beacon names this one as
+        holding it back, both standing still for ``standoff_time``. One of the two backs off along its trail
+        (the resolver's :meth:`~DeadlockResolver.back_off`): the one waiting for a corridor or a mouth queue
+        (the other holds the corridor, or is ahead, and cannot move for it); of two held back by each other's
+        cells the higher id, and the lower id when the standoff lasts ``standoff_escalate`` times as long (the
+        other found no way back clear of its path)."""
+        p = self.cfg.deadlock
+        if wait is WaitKind.NONE or not wait_on or self.resolver.backing_off:
+            self._held_by = (t, ())
+            self._standoff = {}
+            return
+        still = {int(r): float(s) for r, s in zip(nb.ids, nb.still)} if nb.still is not None else {}
+        held = tuple(int(r) for r in wait_on if int(r) in still)
+        self._held_by = (t, held)
+        found: dict[int, tuple[float, float, float]] = {}
+        for rid in held:
+            b = self.neighbours.beacons.get(rid)
+            if b is None or self.id not in b.waits_on or b.status not in (DRIVING, WAITING):
+                continue
+            since, x0, y0 = self._standoff.get(rid, (t, float(pose[0]), float(pose[1])))
+            if math.hypot(pose[0] - x0, pose[1] - y0) > self.cfg.deadlock.stuck_progress:
+                since, x0, y0 = t, float(pose[0]), float(pose[1])
+            found[rid] = (since, x0, y0)
+        self._standoff = found
+        for rid, (since, _, _) in sorted(found.items()):
+            if t - since < p.standoff_time or still[rid] < p.standoff_time:
+                continue
+            b = self.neighbours.beacons[rid]
+            if wait is WaitKind.CELL and self.id < rid and t - since < p.standoff_escalate * p.standoff_time:
+                continue
+            aim = np.asarray(b.aim, float).reshape(-1, 2) if len(b.aim) % 2 == 0 else np.zeros((0, 2))
+            other = np.vstack([[b.x, b.y], aim])
+            rest = nb.ids != rid
+            if self.resolver.back_off(t, pose, other, b.radius, nb.p[rest], nb.r[rest]):
+                self._standoff = {}
+                return
+
     def _beacon(self, t: float, st: RobotState) -> Beacon:
         """This tick's beacon: the robots it waited on last tick and, while it does and for a while after, its
         path ahead (so a parked robot in its way can make way, and knows when it has passed)."""
         cfg = self.cfg
         since, on = self._asking
+        held_at, held = self._held_by
+        if held and not self.arrived:
+            on, since = tuple(sorted(set(on) | set(held))), max(since, held_at)
         aim: list[float] = []
         if self.arrived:  # making way, and asking parked robots in its way to make way in turn
             on, aim = self.make_way.asks, self.make_way.ask_aim

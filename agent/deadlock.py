@@ -5,11 +5,17 @@ neighbours blocking it that have priority (a lower id) or will not move again be
 ``yield_time`` and it replans around them, as the paper does for reserved corridors. When that leaves no path it
 falls back on the right-hand rule of the BVC method (Zhou et al. 2017): it steps to the right of the line
 towards its nearest neighbour for up to ``detour_time``.
+
+A standoff (two robots each held back by the other, both standing still for ``standoff_time``: their beacons name
+each other) is resolved by one of them backing off along its own trail just far enough to be clear of the other's
+path ahead (its beacon's ``aim``), then holding there for ``backoff_hold``; when no point of the trail within
+``backoff_max`` is clear of that path (head-on in an aisle), it does not back off at all.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -40,6 +46,19 @@ class DeadlockParams:
     # closer to it) for ``frozen_time`` backs off ``escape_distance`` along the clearance's gradient, then replans
     frozen_time: float = 1.0
     escape_distance: float = 0.3
+    # a standoff (each held back by the other, both still this long) is resolved by one backing off along its
+    # trail (positions ``trail_step`` apart, ``trail_length`` of them) to the first point this far clear of the
+    # other's path ahead, over both radii; not when that takes more than ``backoff_max`` m
+    standoff: bool = True
+    standoff_time: float = 2.0
+    standoff_escalate: float = 2.5  # the robot with priority backs off after this many standoff_time
+    backoff_margin: float = 0.1
+    backoff_max: float = 2.0
+    backoff_min: float = 0.1  # m: a back-off shorter than this is no back-off
+    backoff_hold: float = 3.0  # s it stands at the end of the back-off before going on
+    backoff_time: float = 12.0  # s the back-off is driven at most
+    trail_step: float = 0.1
+    trail_length: int = 40
 
 
 class DeadlockResolver:
@@ -47,12 +66,14 @@ class DeadlockResolver:
 
     def __init__(self, robot: int, radius: float, params: DeadlockParams | None = None, *,
                  clearance: Callable[[float, float], float] | None = None,
-                 allowed: Callable[[np.ndarray], bool] = lambda xy: True) -> None:
+                 allowed: Callable[[np.ndarray], bool] = lambda xy: True,
+                 allowed_from: Callable[[np.ndarray, np.ndarray], bool] = lambda start, xy: True) -> None:
         self.robot = robot
         self.radius = radius
         self.params = params or DeadlockParams()
         self.clearance = clearance  # raster clearance lookup (m), for where a step may end
         self.allowed = allowed  # False where a step must not end (a corridor the robot holds no lease of)
+        self.allowed_from = allowed_from  # the same for a back-off from where it stands (gate.allowed_from)
         # (time, path arc length, path id, x, y) when the robot last advanced along its path; a new path restarts
         # the measure only once the robot has moved (congestion replanning picks a new path twice a second, and
         # a robot that replans on the spot is as stuck as one that does not)
@@ -64,6 +85,9 @@ class DeadlockResolver:
         self._yield: tuple[tuple, float] | None = None  # (obstacle disks, until)
         self.detours = 0
         self.yields = 0
+        self._trail: deque[tuple[float, float]] = deque(maxlen=self.params.trail_length)  # where it has been
+        self._backoff: tuple[list[np.ndarray], float, float | None] | None = None  # (route, until, hold until)
+        self.backoffs = 0
 
     # ------------------------------------------------------------------ temporary obstacles
     def obstacles(self) -> tuple:
@@ -92,6 +116,14 @@ class DeadlockResolver:
         p = self.params
         here = (float(pose[0]), float(pose[1]))
         s_now = tracker.arc_length
+        if self._backoff is not None:
+            goal = self._backoff_target(t, pose)
+            if goal is not None:
+                return goal
+            self._mark = (t, s_now, tracker.path_id, *here)
+        elif not self._trail or math.hypot(here[0] - self._trail[-1][0],
+                                           here[1] - self._trail[-1][1]) >= p.trail_step:
+            self._trail.append(here)
         mark_t, mark_s, mark_path, mx, my = self._mark
         if mark_path != tracker.path_id:
             if math.isnan(mx) or math.hypot(here[0] - mx, here[1] - my) >= p.stuck_progress:
@@ -128,11 +160,66 @@ class DeadlockResolver:
     def detouring(self) -> bool:
         return self._detour is not None
 
+    @property
+    def backing_off(self) -> bool:
+        return self._backoff is not None
+
+    # ------------------------------------------------------------------ standoffs
+    def back_off(self, t: float, pose: np.ndarray, other: np.ndarray, other_radius: float,
+                 behind: np.ndarray | None = None, behind_r: np.ndarray | None = None) -> bool:
+        """Start backing off along the trail to its first point clear of ``other`` (the other robot's position
+        and path ahead, a polyline) by both radii and ``backoff_margin``; False (nothing done) when no point
+        within ``backoff_max`` m of trail is, the way there enters a corridor the robot holds no lease of and
+        does not stand in, or it passes within both radii and the margin of another robot (``behind``, (k, 2)
+        positions with radii ``behind_r``: a follower on its trail, that backing off would only push into)."""
+        p = self.params
+        need = self.radius + other_radius + p.backoff_margin
+        if behind is None or len(behind) == 0:
+            behind, behind_r = np.zeros((0, 2)), np.zeros(0)
+        else:
+            behind, behind_r = np.asarray(behind, float).reshape(-1, 2), np.asarray(behind_r, float)
+        clear_of = behind_r + self.radius + p.backoff_margin
+        route: list[np.ndarray] = []
+        prev = np.asarray(pose[:2], float)
+        travelled = 0.0
+        for k in range(len(self._trail) - 1, -1, -1):
+            q = np.asarray(self._trail[k], float)
+            travelled += float(np.hypot(*(q - prev)))
+            prev = q
+            if travelled > p.backoff_max or not self.allowed_from(pose[:2], q):
+                return False
+            if len(behind) and bool(np.any(np.hypot(behind[:, 0] - q[0], behind[:, 1] - q[1]) < clear_of)):
+                return False
+            route.append(q)
+            if travelled >= p.backoff_min and _polyline_distance(q, other) >= need:
+                for _ in range(len(self._trail) - k):
+                    self._trail.pop()
+                self._backoff = (route, t + p.backoff_time, None)
+                self._detour = None
+                self.backoffs += 1
+                return True
+        return False
+
+    def _backoff_target(self, t: float, pose: np.ndarray) -> np.ndarray | None:
+        """The trail point backed off to, the robot's own position while it holds at the end, None once done."""
+        p = self.params
+        route, until, hold = self._backoff
+        if t < until and (hold is None or t < hold):
+            while len(route) > 1 and math.hypot(route[0][0] - pose[0], route[0][1] - pose[1]) < 2 * p.detour_reached:
+                route.pop(0)
+            if hold is None and math.hypot(route[0][0] - pose[0], route[0][1] - pose[1]) > p.detour_reached:
+                return route[0]
+            if hold is None:
+                self._backoff = (route, until, t + p.backoff_hold)
+            return route[0]
+        self._backoff = None
+        return None
+
     def frozen(self, t: float, pose: np.ndarray, moving: bool, free: bool) -> bool:
         """Call after the controller: ``moving`` (it gave a speed or a turn), ``free`` (nothing holds the robot
         back and its target is not where it stands). True when it has been refused motion for ``frozen_time``:
         then it backs off the wall along the clearance's gradient (:attr:`escaping`, a detour)."""
-        if moving or not free or self._detour is not None or self.clearance is None:
+        if moving or not free or self._detour is not None or self._backoff is not None or self.clearance is None:
             self._frozen_since = None
             return False
         if self._frozen_since is None:
@@ -184,3 +271,15 @@ class DeadlockResolver:
         self._detour = (goal, t + p.detour_time)
         self.detours += 1
         return goal
+
+
+def _polyline_distance(q: np.ndarray, line: np.ndarray) -> float:
+    """Distance (m) from a point to a polyline given as (k, 2) vertices (a single vertex is a point)."""
+    if line.shape[0] == 1:
+        return float(np.hypot(*(q - line[0])))
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    L2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
+    u = np.clip(((q - a) * ab).sum(axis=1) / L2, 0.0, 1.0)
+    c = a + u[:, None] * ab
+    return float(np.min(np.hypot(c[:, 0] - q[0], c[:, 1] - q[1])))

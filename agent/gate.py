@@ -136,6 +136,15 @@ class CorridorGate:
                 return False
         return True
 
+    def allowed_from(self, start: np.ndarray, xy: np.ndarray) -> bool:
+        """False for a point inside a corridor the robot holds no lease of and does not stand in at ``start``
+        (a back-off along its trail may go on inside the corridors it stands in, not slip into another)."""
+        for c in self.corridors:
+            if c.contains(float(xy[0]), float(xy[1])) and not self.client.holds(c.id) and \
+                    not c.contains(float(start[0]), float(start[1])):
+                return False
+        return True
+
     # ------------------------------------------------------------------ the mouth queue
     def queue(self, pose: np.ndarray, nb: Neighbours, tracker: PathTracker, stop_index: int | None) -> GateDecision:
         """One robot at a time near a corridor's mouth (see the module docstring). Robots coming out of the

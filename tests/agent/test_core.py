@@ -176,6 +176,51 @@ def test_a_robot_held_on_purpose_is_not_stuck():
     assert res.yields == res.detours == 0
 
 
+def test_a_standoff_backs_off_along_the_trail_just_clear_of_the_others_path():
+    tr = PathTracker()
+    tr.set_path(_line_path(3, 0, -2, 0))  # westbound, came along y = 0 from x = 3
+    res = DeadlockResolver(5, 0.3, DeadlockParams(stuck_time=100.0))
+    nb = Neighbours.moving([[0.0, -0.6]], [[0.0, 0.0]], [0.3])
+    for k, x in enumerate(np.arange(3.0, 0.29, -0.05)):  # drive in, laying the trail
+        res.resolve(0.1 * k, np.array([x, 0.0, math.pi]), "cell", nb, False, tr, np.array([x - 0.5, 0.0]),
+                    replan=lambda: False, retarget=lambda: None)
+    here = np.array([0.3, 0.0, math.pi])
+    north = np.array([[0.0, -0.6], [0.0, 0.0], [0.0, 3.0]])  # the other's position and path ahead
+    assert res.back_off(10.0, here, north, 0.3) and res.backing_off and res.backoffs == 1
+    goal = res.resolve(10.0, here, "cell", nb, False, tr, np.array([0.0, 0.0]), replan=lambda: False,
+                       retarget=lambda: None)
+    assert goal[1] == pytest.approx(0.0) and 0.3 < goal[0] <= 1.0  # back the way it came ...
+    at = np.array([0.7, 0.0, 0.0])
+    while res.backing_off and at[0] < 3.0:  # ... to the first trail point clear of the path by 0.7 m
+        end = res.resolve(10.0, at, "cell", nb, False, tr, np.array([0.0, 0.0]), replan=lambda: False,
+                          retarget=lambda: None)
+        if math.hypot(end[0] - at[0], end[1] - at[1]) < 1e-9:
+            break
+        at = np.array([end[0], end[1], 0.0])
+    assert 0.7 <= at[0] <= 0.85
+    out = res.resolve(14.0, at, "cell", nb, False, tr, np.array([0.0, 0.0]), replan=lambda: False,
+                      retarget=lambda: None)  # after the hold it drives on
+    assert not res.backing_off and out == pytest.approx([0.0, 0.0])
+    head_on = np.array([[-0.6, 0.0], [3.0, 0.0]])  # the other wants the way it came: no back-off helps
+    assert not res.back_off(20.0, at, head_on, 0.3) and not res.backing_off
+
+
+def test_a_standoff_does_not_back_into_a_follower():
+    tr = PathTracker()
+    tr.set_path(_line_path(3, 0, -2, 0))
+    res = DeadlockResolver(5, 0.3, DeadlockParams(stuck_time=100.0))
+    nb = Neighbours.moving([[0.0, -0.6]], [[0.0, 0.0]], [0.3])
+    for k, x in enumerate(np.arange(3.0, 0.29, -0.05)):
+        res.resolve(0.1 * k, np.array([x, 0.0, math.pi]), "cell", nb, False, tr, np.array([x - 0.5, 0.0]),
+                    replan=lambda: False, retarget=lambda: None)
+    here = np.array([0.3, 0.0, math.pi])
+    north = np.array([[0.0, -0.6], [0.0, 0.0], [0.0, 3.0]])
+    follower = np.array([[1.0, 0.0]])  # 0.7 m behind it on its trail
+    assert not res.back_off(10.0, here, north, 0.3, follower, np.array([0.3])) and not res.backing_off
+    far = np.array([[1.0, 2.0]])  # a robot off the trail does not stop it
+    assert res.back_off(10.0, here, north, 0.3, far, np.array([0.3])) and res.backing_off
+
+
 # ------------------------------------------------------------------------------------------- corridor gate
 @pytest.fixture(scope="module")
 def two():
