@@ -37,7 +37,7 @@ from voronav.agent.corridor_client import CorridorParams
 from voronav.agent.deadlock import DeadlockParams, DeadlockResolver
 from voronav.agent.gate import CorridorGate, GateParams
 from voronav.agent.lattice import Lattice
-from voronav.agent.makeway import MakeWay, MakeWayParams, aim_points
+from voronav.agent.makeway import MakeWay, MakeWayParams, aim_points, beacon_path
 from voronav.agent.navigator import Navigator, NavigatorParams
 from voronav.agent.neighbours import NeighbourMemory, Neighbours
 from voronav.agent.orca import (
@@ -364,10 +364,8 @@ class AgentCore:
             b = self.neighbours.beacons[rid]
             if wait is WaitKind.CELL and self.id < rid and t - since < p.standoff_escalate * p.standoff_time:
                 continue
-            aim = np.asarray(b.aim, float).reshape(-1, 2) if len(b.aim) % 2 == 0 else np.zeros((0, 2))
-            other = np.vstack([[b.x, b.y], aim])
             rest = nb.ids != rid
-            if self.resolver.back_off(t, pose, other, b.radius, nb.p[rest], nb.r[rest]):
+            if self.resolver.back_off(t, pose, beacon_path(b), b.radius, nb.p[rest], nb.r[rest]):
                 self._standoff = {}
                 return
 

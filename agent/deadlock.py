@@ -23,6 +23,7 @@ import numpy as np
 from shapely.geometry import Point
 
 from voronav.agent.bvc import HalfPlanes
+from voronav.agent.makeway import distance_to_polyline
 from voronav.agent.neighbours import Neighbours
 from voronav.agent.tracker import PathTracker
 
@@ -191,7 +192,7 @@ class DeadlockResolver:
             if len(behind) and bool(np.any(np.hypot(behind[:, 0] - q[0], behind[:, 1] - q[1]) < clear_of)):
                 return False
             route.append(q)
-            if travelled >= p.backoff_min and _polyline_distance(q, other) >= need:
+            if travelled >= p.backoff_min and float(distance_to_polyline(q[:1], q[1:], other)[0]) >= need:
                 for _ in range(len(self._trail) - k):
                     self._trail.pop()
                 self._backoff = (route, t + p.backoff_time, None)
@@ -272,14 +273,3 @@ class DeadlockResolver:
         self.detours += 1
         return goal
 
-
-def _polyline_distance(q: np.ndarray, line: np.ndarray) -> float:
-    """Distance (m) from a point to a polyline given as (k, 2) vertices (a single vertex is a point)."""
-    if line.shape[0] == 1:
-        return float(np.hypot(*(q - line[0])))
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    L2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
-    u = np.clip(((q - a) * ab).sum(axis=1) / L2, 0.0, 1.0)
-    c = a + u[:, None] * ab
-    return float(np.min(np.hypot(c[:, 0] - q[0], c[:, 1] - q[1])))

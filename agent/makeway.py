@@ -69,13 +69,13 @@ def aim_points(x: np.ndarray, y: np.ndarray, progress: int, params: MakeWayParam
     return np.round(np.column_stack([xs[idx], ys[idx]]), 3).ravel().tolist()
 
 
-def _polyline(b: Beacon) -> np.ndarray:
+def beacon_path(b: Beacon) -> np.ndarray:
     """An asker's position followed by its announced path, (m, 2)."""
     aim = np.asarray(b.aim, float).reshape(-1, 2) if len(b.aim) % 2 == 0 else np.zeros((0, 2))
     return np.vstack([[b.x, b.y], aim])
 
 
-def _distance_to_polyline(px: np.ndarray, py: np.ndarray, line: np.ndarray) -> np.ndarray:
+def distance_to_polyline(px: np.ndarray, py: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Distance of every point (px, py) to the polyline ``line`` (a single point when it has one vertex)."""
     best = np.hypot(px - line[0, 0], py - line[0, 1])
     for (ax, ay), (bx, by) in zip(line[:-1], line[1:]):
@@ -217,7 +217,7 @@ class MakeWay:
             if b is None or t - b.t > timeout or b.status in (ARRIVED, STOPPED):
                 continue
             reach = self.radius + b.radius + self.params.margin
-            if float(_distance_to_polyline(np.array([gx]), np.array([gy]), _polyline(b))[0]) < reach:
+            if float(distance_to_polyline(np.array([gx]), np.array([gy]), beacon_path(b))[0]) < reach:
                 return False
         return True
 
@@ -264,7 +264,7 @@ class MakeWay:
         X, Y, free, dist, pred, start = self._search(xy, nb)
         ok = free & np.isfinite(dist)
         for b in askers:
-            ok &= _distance_to_polyline(X, Y, _polyline(b)) >= self.radius + b.radius + p.margin
+            ok &= distance_to_polyline(X, Y, beacon_path(b)) >= self.radius + b.radius + p.margin
         for j in range(len(nb)):
             ok &= np.hypot(X - nb.p[j, 0], Y - nb.p[j, 1]) >= self.radius + float(nb.r[j]) + p.neighbour_margin
         if not ok.any():

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from voronav.agent.core import AgentConfig
-from voronav.agent.makeway import MakeWay, MakeWayParams, _distance_to_polyline, aim_points
+from voronav.agent.makeway import MakeWay, MakeWayParams, aim_points, distance_to_polyline
 from voronav.agent.neighbours import Neighbours
 from voronav.tools.inprocess import run_inprocess
 from voronav.world.messages import ARRIVED, DRIVING, MAKING_WAY, Beacon
@@ -58,7 +58,7 @@ def test_a_parked_robot_waits_for_patience_then_leaves_clear_of_the_askers_path_
     end = route[-1]
     # the spot: out of the corridor at its far end (the way back is the asker), clear of its path and of walls
     line = np.vstack([[-1.0, 0.0], np.reshape(aim, (-1, 2))])
-    assert end[0] > 3.0 and float(_distance_to_polyline(end[:1], end[1:], line)[0]) >= 2 * R + 0.15
+    assert end[0] > 3.0 and float(distance_to_polyline(end[:1], end[1:], line)[0]) >= 2 * R + 0.15
     assert np.all(corridor_clearance(route[:, 0], route[:, 1]) >= R + 0.05 - 1e-9)
     assert np.all(np.diff(route[:, 0]) >= -1e-9)  # never towards the asker
     # drive the route (teleporting along it), the asker still asking: it stays away
