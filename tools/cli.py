@@ -419,6 +419,7 @@ def _csv_list(conv, name: str):
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from voronav.tools.sweep import expand_grid, format_summary, run_sweep, write_summary
+    from voronav.world.provenance import describe_versions
 
     for variant in args.variants:
         _check_variant_available(variant)
@@ -428,14 +429,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = Path(args.output)
     t0 = time.perf_counter()
     rows, made = run_sweep(points, out, jobs=args.jobs, processes=args.processes, record=not args.no_mcap,
-                           progress=not args.quiet)
+                           progress=not args.quiet, allow_mixed=args.allow_mixed)
     wall = time.perf_counter() - t0
     wanted = {p.run_id for p in points}
     rows = [r for r in rows if r["run_id"] in wanted]
     summary = write_summary(rows, out.with_name(out.stem + "-summary.csv"))
     print(format_summary(rows))
     print(f"{len(points)} runs in the grid, {made} made now ({len(points) - made} already in {out}); "
-          f"{wall:.0f} s\nwrote {out}\nwrote {summary}")
+          f"{wall:.0f} s; made by {describe_versions(rows)}\nwrote {out}\nwrote {summary}")
     if args.json:
         print(json.dumps({"csv": str(out), "summary": str(summary), "runs": len(points), "made": made,
                           "wall_s": wall}))
@@ -444,6 +445,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_summary(args: argparse.Namespace) -> int:
     from voronav.tools.sweep import format_summary, markdown_table, read_rows, write_summary
+    from voronav.world.provenance import describe_versions
 
     src = Path(args.source)
     if not src.is_file():
@@ -453,7 +455,7 @@ def cmd_summary(args: argparse.Namespace) -> int:
         print(markdown_table(rows, across=args.across))
     else:
         print(format_summary(rows))
-        print(f"{len(rows)} runs in {src}")
+        print(f"{len(rows)} runs in {src}, made by {describe_versions(rows)}")
     if args.output:
         print(f"wrote {write_summary(rows, Path(args.output))}")
     return 0
@@ -708,6 +710,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_positive_int, help="runs at a time (default: every core; 1 with --processes)")
     p.add_argument("--processes", action="store_true", help="run each as a fleet of processes over Zenoh")
     p.add_argument("--no-mcap", action="store_true", help="do not record the runs")
+    p.add_argument("--allow-mixed", action="store_true", help="add rows to a CSV whose rows came from other code "
+                   "(default: refuse, naming how many; each row records the code that made it)")
     p.add_argument("-o", "--output", default="runs/sweep.csv", help="the CSV (appended; resumes); the runs' MCAP "
                    "files go in a folder of the same name, the summary next to it (default runs/sweep.csv)")
     p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")

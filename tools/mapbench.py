@@ -47,6 +47,7 @@ from typing import Any
 from voronav.tools.argtypes import csv_list
 from voronav.world.errors import RunNotMadeError, ScenarioError, VoronavError
 from voronav.world.messages import Variant
+from voronav.world.provenance import PROVENANCE_COLUMNS, check_resume, describe_versions
 
 VARIANTS: tuple[str, ...] = tuple(v.value for v in Variant)
 DEFAULT_AGENTS: tuple[int, ...] = (10, 20, 50)
@@ -64,7 +65,8 @@ _METRIC_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_le
                    "bookings_expired", "messages_delivered", "messages_dropped", "tick_p50_ms", "tick_p99_ms",
                    "sim_time", "wall_time", "died", "stalled", "robot_contact", "obstacle_contact")
 COLUMNS = ("run_id", *PARAMS, *_METRIC_COLUMNS, "collided_fraction", "deadlocked_fraction", "time_limit",
-           "end_reason", "runner", "mcap", "png", "run_wall_s", "peak_rss_mb", "map_file", "scen_file")
+           "end_reason", "runner", "mcap", "png", "run_wall_s", "peak_rss_mb", "map_file", "scen_file",
+           *PROVENANCE_COLUMNS)
 
 _SUITE_KEYS = ("name", "agents", "variants", "scens", "cell_size", "maps")
 _MAP_KEYS = ("map", "scens", "agents", "variants", "cell_size")
@@ -509,8 +511,8 @@ def _cost(case: MapCase, sizes: dict[str, float]) -> float:
 
 
 def run_suite(cases: Sequence[MapCase], out: str | Path, *, jobs: int | None = None, processes: bool = False,
-              record: bool = True, progress: bool = True, on_row: Callable[[dict], None] | None = None
-              ) -> tuple[list[dict], int, list[tuple[str, str]]]:
+              record: bool = True, progress: bool = True, on_row: Callable[[dict], None] | None = None,
+              allow_mixed: bool = False) -> tuple[list[dict], int, list[tuple[str, str]]]:
     """Run every case not already in ``out`` (appending its row as it finishes; MCAP files and pictures in a
     folder named after the CSV), after checking every case to run (:func:`check_cases`: nothing runs when one
     is invalid). Returns (every row of the CSV, runs made now, [(run id, why) for runs that could not be
@@ -522,8 +524,11 @@ def run_suite(cases: Sequence[MapCase], out: str | Path, *, jobs: int | None = N
     dupes = sorted({i for i in ids if ids.count(i) > 1})
     if dupes:
         raise SuiteError(f"the suite repeats runs {dupes[:3]}")
-    done = {r["run_id"] for r in read_rows(out)}
+    rows = read_rows(out)
+    done = {r["run_id"] for r in rows}
     todo = [c for c in cases if c.run_id not in done]
+    if todo:
+        check_resume(out, rows, allow_mixed=allow_mixed, what="bench maps CSV")
     folder = out.with_suffix("")  # MCAP files (and pictures) go in a folder named after the CSV
     jobs = jobs or (1 if processes else (os.cpu_count() or 1))
     parallel = jobs > 1 and len(todo) > 1
@@ -677,6 +682,7 @@ def markdown_summary(rows: Sequence[dict], *, title: str | None = None, base: st
               "files). makespan: the last arrival, s. path ratio: mean path length over `independent`'s on the "
               "same map and k (– when it was not run). wall s: per run, lattice loading included. peak MB: the largest "
               "resident memory of one run's process (all k robots in one process)."]
+    lines += ["", f"Made by {describe_versions(rows)} (`world/provenance.py`)."]
     failed = [r for r in rows if _failed(r)]
     order = {(s["map"], s["agents"], s["variant"]): i for i, s in enumerate(summary)}
     failed.sort(key=lambda r: (order.get((str(r["map"]), int(r["agents"]), str(r["variant"])), 0), str(r["scen"])))
@@ -788,6 +794,8 @@ def add_maps_parser(bench_subparsers) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default=DEFAULT_OUTPUT, metavar="CSV",
                    help=f"the CSV (appended; resumes); recordings and pictures go in a folder of the same name, "
                         f"the Markdown summary next to it as .md (default {DEFAULT_OUTPUT})")
+    p.add_argument("--allow-mixed", action="store_true", help="add rows to a CSV whose rows came from other code "
+                   "(default: refuse, naming how many; each row records the code that made it)")
     p.add_argument("--summary-only", action="store_true", help="run nothing: print the Markdown summary of the "
                    "CSV's runs (those of --only/--agents/--variants/--scens when given)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no line per run (the summary and "
@@ -859,7 +867,8 @@ def cmd_bench_maps(args: argparse.Namespace) -> int:
         tqdm.write(msg, file=sys.stdout)
 
     rows, made, failed = run_suite(cases, out, jobs=args.jobs, processes=args.processes, record=not args.no_mcap,
-                                   progress=not args.quiet, on_row=None if args.quiet else say)
+                                   progress=not args.quiet, on_row=None if args.quiet else say,
+                                   allow_mixed=args.allow_mixed)
     wall = time.perf_counter() - t0
     wanted = {c.run_id for c in cases}
     rows = [r for r in rows if r["run_id"] in wanted]

@@ -24,14 +24,15 @@ from typing import Any
 
 from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.metrics import RunMetrics
+from voronav.world.provenance import PROVENANCE_COLUMNS, check_resume, provenance
 from voronav.world.scenario import VARIANTS, Scenario, load_scenario
 
 PARAMS = ("env", "agents", "spacing", "variant", "beacon_delay_ms", "resv_delay_ms", "jitter_ms", "loss", "seed")
 METRICS = tuple(f.name for f in fields(RunMetrics))
 COLUMNS = ("run_id", *PARAMS, *(m for m in METRICS if m not in PARAMS), "collided_fraction", "deadlocked_fraction",
-           "end_reason", "runner", "mcap", "run_wall_s")
+           "end_reason", "runner", "mcap", "run_wall_s", *PROVENANCE_COLUMNS)
 # tables and figures list the variants in the method's ablation order, then the baselines
-VARIANT_ORDER = ("full", "congestion", "bvc-lag", "bvc", "orca", "independent")
+VARIANT_ORDER = ("commit", "full", "congestion", "bvc-lag", "bvc", "orca", "independent")
 SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "robot_contact",
                    "obstacle_contact", "path_length", "makespan", "min_separation")
 
@@ -135,7 +136,8 @@ def run_one(sc: Scenario, run_id: str, mcap: Path | None, *, processes: bool = F
         if not fr.summary.ok and not fr.summary.get("degraded"):
             raise RunNotMadeError(f"{run_id}: the run could not be made: {fr.summary.error}")
         summary = fr.summary.to_dict()
-        return ({k: summary.get(k) for k in METRICS}, str(summary.get("end_reason") or ""), "processes",
+        return ({**{k: summary.get(k) for k in METRICS}, **provenance(sc)}, str(summary.get("end_reason") or ""),
+                "processes",
                 Path(fr.summary.mcap).absolute() if fr.summary.mcap else mcap)
     from voronav.tools.inprocess import run_inprocess, run_recorded
 
@@ -143,7 +145,7 @@ def run_one(sc: Scenario, run_id: str, mcap: Path | None, *, processes: bool = F
         result, _ = run_recorded(sc, mcap, meta={"run": run_id})
     else:
         result = run_inprocess(sc)
-    return result.metrics.to_dict(), str(result.end_reason or ""), "inprocess", mcap
+    return {**result.metrics.to_dict(), **provenance(sc)}, str(result.end_reason or ""), "inprocess", mcap
 
 
 def run_point(point: SweepPoint, folder: str, processes: bool, record: bool) -> dict:
@@ -192,15 +194,20 @@ def _parse(text: str):
 
 
 def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, processes: bool = False,
-              record: bool = True, progress: bool = True,
+              record: bool = True, progress: bool = True, allow_mixed: bool = False,
               on_row: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
-    """Run every point not already in ``out`` (appending a row as each finishes); (all rows, runs made now)."""
+    """Run every point not already in ``out`` (appending a row as each finishes); (all rows, runs made now).
+    Resuming a CSV with rows from other code is refused (VoronavError) unless ``allow_mixed``
+    (``world/provenance.check_resume``)."""
     from voronav.tools.progress import make_bar
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = {r["run_id"] for r in read_rows(out)}
+    rows = read_rows(out)
+    done = {r["run_id"] for r in rows}
     todo = [p for p in points if p.run_id not in done]
+    if todo:
+        check_resume(out, rows, allow_mixed=allow_mixed, what="sweep CSV")
     ids = [p.run_id for p in points]
     dupes = sorted({i for i in ids if ids.count(i) > 1})
     if dupes:

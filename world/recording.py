@@ -57,6 +57,7 @@ from voronav.world import scene
 from voronav.world.corridors import Corridor
 from voronav.world.fleet import Deliveries, FleetSim, state_arrays
 from voronav.world.messages import ReplyBatch, ReservationRequest, RobotStatus, StepReply
+from voronav.world.provenance import provenance
 from voronav.world.scenario import Scenario, scenario_to_dict
 from voronav.world.sim import Event, WorldState
 
@@ -232,6 +233,7 @@ class RunRecorder:
         self._corridor_drawn: dict[int, dict] = {}  # what /scene/corridors last drew of each corridor
         config = {"scenario": json.dumps(scenario_to_dict(scenario)),
                   "corridors": json.dumps([c.to_dict() for c in corridors])}
+        config.update({k: str(v) for k, v in provenance(scenario).items()})  # the code that made the run
         config.update({k: str(v) for k, v in (meta or {}).items()})
         self._writer.add_metadata("config", config)
         self.robots_every = 1 if scene_period is None else max(1, int(round(scene_period / scenario.dt)))

@@ -219,6 +219,16 @@ def test_scene_robots_every_tick_by_default_and_cells_when_the_robots_send_them(
     assert np.array_equal(load_run(room_slow_scene).poses, run.poses)
 
 
+def test_the_recording_says_which_code_and_inputs_made_it(room):
+    from voronav.world.provenance import code_id, code_version, run_digest
+
+    with open(room, "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    config = meta["config"]
+    assert config["code"] == code_id() and config["run_digest"] == run_digest(load_scenario(str(ROOM)))
+    assert config["code_commit"] == code_version()["commit"]
+
+
 def test_nan_is_written_as_null():
     assert recording._dumps({"a": 1.5, "b": [float("nan"), float("inf")]}) == b'{"a":1.5,"b":[null,null]}'
     assert recording._dumps({"a": 0.1}) == b'{"a":0.1}'
