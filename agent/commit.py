@@ -5,9 +5,16 @@ disk a metre wider, whatever it is doing, and in 1 m passages robots stay where 
 carries the robot's **committed run**: where it will be over the next ``horizon`` seconds (sampled every
 ``sample`` s, in centimetres relative to the beacon's position), and the robot keeps a promise about it.
 
-**The promise.** Let a beacon sent at ``t_b`` announce the run ``T_b(τ)``, ``τ ∈ [t_b, t_b + C]`` (C the
-horizon). For every τ in that window the robot is within ``tube`` of the curve ``T_b`` between ``T_b(t_b)`` and
-``T_b(τ)``: it goes along the announced curve, never ahead of the announced schedule, and may fall behind it or
+**The horizon C.** A run binds its sender for as long as beacons take to arrive: each robot takes C from the
+delays of the beacons it hears (the oldest age on arrival over the last ``window`` s plus ``margin``, in whole
+samples, from one sample up to ``horizon``), and announces exactly C's worth of points, so a receiver reads C off
+the run. With no lag C is one tick: the run is where the tick's command, already chosen, takes the robot, and no
+later command is bound (the variant drives as ``full`` does, with its neighbours where they are now instead of
+disks grown by their age). A channel that delays others' beacons to a robot is assumed to delay its own as much.
+
+**The promise.** Let a beacon sent at ``t_b`` announce the run ``T_b(τ)``, ``τ ∈ [t_b, t_b + C]``. For every τ
+in that window the robot is within ``tube`` of the curve ``T_b`` between ``T_b(t_b)`` and ``T_b(τ)``: it goes
+along the announced curve, never ahead of the announced schedule, and may fall behind it or
 stop (a stop is always inside the tube: braking keeps its curvature, see below). A change of course is announced
 before it is driven: the curve's geometry is frozen as far as any announcement of the last C seconds reached
 (``frozen``), and only beyond that does a new forecast (the robot's own controller driven towards its target,
@@ -53,9 +60,11 @@ _EPS = 1e-6
 class CommitParams:
     """The promise a robot of variant ``commit`` keeps about its announced run."""
 
-    horizon: float = 1.5  # s: C, how long an announcement binds (at least the channel's assumed maximum delay)
+    horizon: float = 2.0  # s: the longest an announcement binds (a run announces its own C, up to this)
+    margin: float = 0.0  # s: C is the oldest beacon age heard over ``window`` plus this, in whole samples
+    window: float = 5.0  # s of beacon ages the horizon is chosen from
     tube: float = 0.05  # m: how far off its announced curve the robot may be
-    sample: float = 0.2  # s between the announced points
+    sample: float = 0.1  # s between the announced points
     quantum: float = 0.01  # m: announced points are whole multiples of this relative to the beacon's position
     lookahead: float = 0.6  # m: the point followed on the committed curve is at most this far ahead
     follow_min: float = 0.25  # m: and at least this far (else a braking distance and 0.1 m)
@@ -79,6 +88,12 @@ def decode_run(x0: float, y0: float, run) -> tuple[float, float, np.ndarray] | N
     return sample, quantum, np.vstack([[x0, y0], d + (x0, y0)])
 
 
+def run_horizon(run, params: CommitParams) -> float:
+    """C of a well-formed run: how long it binds its sender, the stretch it announces (at most ``horizon``)."""
+    n = (len(run) - 2) // 2
+    return min(n * run[0] / 1000.0, params.horizon)
+
+
 def swept(x0: float, y0: float, run, age: float, params: CommitParams, v_max: float
           ) -> tuple[np.ndarray, float] | None:
     """Where a neighbour can be now by its beacon's run, as sample points and one buffer for each (see the module
@@ -89,8 +104,8 @@ def swept(x0: float, y0: float, run, age: float, params: CommitParams, v_max: fl
     if dec is None:
         return None
     sample, quantum, pts = dec
-    span = (pts.shape[0] - 1) * sample  # the announced stretch (at least the horizon when well formed)
-    until = min(max(age, 0.0), span, params.horizon)
+    horizon = run_horizon(run, params)
+    until = min(max(age, 0.0), horizon)
     k = int(math.floor(until / sample + _EPS))
     used = pts[:k + 1]
     frac = until / sample - k
@@ -98,8 +113,8 @@ def swept(x0: float, y0: float, run, age: float, params: CommitParams, v_max: fl
         used = np.vstack([used, pts[k] + frac * (pts[k + 1] - pts[k])])
     gaps = np.hypot(*np.diff(used, axis=0).T) if used.shape[0] > 1 else np.zeros(1)
     buffer = params.tube + quantum + 0.5 * float(np.max(gaps))
-    if age > params.horizon:
-        buffer += v_max * (age - params.horizon)
+    if age > horizon:
+        buffer += v_max * (age - horizon)
     return used, buffer
 
 
@@ -112,18 +127,21 @@ def predicted(x0: float, y0: float, run, age: float, params: CommitParams, v_max
     if dec is None:
         return None
     sample, quantum, pts = dec
-    until = min(max(age, 0.0), (pts.shape[0] - 1) * sample, params.horizon)
+    horizon = run_horizon(run, params)
+    until = min(max(age, 0.0), horizon)
     k = min(int(math.floor(until / sample + _EPS)), pts.shape[0] - 1)
     frac = until / sample - k
     q = pts[k] + frac * (pts[k + 1] - pts[k]) if frac > _EPS and k + 1 < pts.shape[0] else pts[k]
-    return q, params.tube + quantum + (v_max * (age - params.horizon) if age > params.horizon else 0.0)
+    return q, params.tube + quantum + (v_max * (age - horizon) if age > horizon else 0.0)
 
 
 @dataclass
 class _Announcement:
     t: float
+    h: float  # s: how long it binds
     times: np.ndarray  # (m,) sim times
     arc: np.ndarray  # (m,) arc length along the committed curve at those times (the schedule)
+    pts: np.ndarray | None = None  # (k, 2) the run as announced: the robot's position, then a point every sample
 
 
 class Commitment:
@@ -142,19 +160,32 @@ class Commitment:
         self.s = np.zeros(0)
         self.heading = np.zeros(0)
         self._binding: list[_Announcement] = []
+        self.h = params.horizon  # s: C of the next announcement (``observe`` sets it)
+        self._ages: list[tuple[float, float]] = []  # (t, the oldest beacon age heard then) over the window
         self._kappa = 0.0  # the curvature of the last command (its braking run keeps it)
         self.refused = 0  # ticks whose core command broke the promise
         self.braked = 0  # ticks that fell back on braking
 
     # ------------------------------------------------------------------ the promise
+    def observe(self, t: float, ages) -> float:
+        """Choose C from the beacon ages heard: the oldest over the last ``window`` s plus ``margin``, rounded up
+        to whole samples, from one sample to ``horizon``. A channel that delays others' beacons to this robot is
+        taken to delay its own as much (one channel model for all)."""
+        p = self.params
+        oldest = float(np.max(ages)) if len(ages) else 0.0
+        self._ages = [(ta, a) for ta, a in self._ages if ta > t - p.window] + [(t, oldest)]
+        need = max(a for _, a in self._ages) + p.margin
+        self.h = min(p.horizon, max(p.sample, math.ceil(need / p.sample - _EPS) * p.sample))
+        return self.h
+
     def _expire(self, t: float) -> None:
-        self._binding = [a for a in self._binding if a.t + self.params.horizon >= t - _EPS]
+        self._binding = [a for a in self._binding if a.t + a.h >= t - _EPS]
 
     def cap(self, tau: float) -> float:
         """The furthest arc length the robot may have reached at ``tau`` (+inf with nothing binding then)."""
         out = math.inf
         for a in self._binding:
-            if tau <= a.t + self.params.horizon + _EPS:
+            if tau <= a.t + a.h + _EPS:
                 out = min(out, float(np.interp(tau, a.times, a.arc)))
         return out
 
@@ -195,14 +226,20 @@ class Commitment:
         return float(np.min(np.where(live, d, np.inf)))
 
     def keeps(self, t: float, points: np.ndarray, times: np.ndarray) -> bool:
-        """True when every point is within the tube of the committed curve up to where every binding schedule
-        is at its time (always true with nothing binding)."""
-        if not self._binding:
-            return True
-        for q, tau in zip(points, times):
-            cap = self.cap(float(tau))
-            if math.isfinite(cap) and self._distance(q, cap) > self.params.tube + _EPS:
-                return False
+        """True when every point is where every binding run, as announced, says the robot can be at its time:
+        within the tube of the run's polyline from its start to the announced point then (always true with
+        nothing binding). This is what a receiver concludes (``swept``), so it holds whatever the committed curve
+        the runs were made from."""
+        tube = self.params.tube + _EPS
+        for a in self._binding:
+            if a.pts is None:
+                continue
+            for q, tau in zip(points, times):
+                age = float(tau) - a.t
+                if age > a.h + _EPS:
+                    continue
+                if _polyline_distance(q, a.pts, age / self.params.sample) > tube:
+                    return False
         return True
 
     def _run(self, pose: np.ndarray, v: float, w: float, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -233,7 +270,7 @@ class Commitment:
         if not self._binding or self.x.size == 0:
             self._kappa = wanted[1] / wanted[0] if wanted[0] > 1e-9 else self._kappa
             return wanted
-        cands: list[tuple[float, float]] = []
+        cands: list[tuple[float, float]] = [wanted]
         _, s_here = self._project(pose[:2])
         k = int(np.clip(np.searchsorted(self.s, s_here, side="right") - 1, 0, self.x.size - 1))
         ahead = min(max(self.params.follow_min, 1.2 * v_now * v_now / (2 * lim.a_max) + 0.1), self.params.lookahead)
@@ -247,7 +284,6 @@ class Commitment:
         for f in (1.0, 0.5, 0.25):
             v = max(v_floor, fv * f)
             cands.append((v, fw * v / fv if fv > 1e-9 else fw))
-        cands.append(wanted)
         cands.append((v_floor, fw if v_floor < 1e-9 else self._kappa * v_floor))
         for v, w in cands:
             if self.keeps(t, *self._run(pose, v, w, t)):
@@ -277,7 +313,7 @@ class Commitment:
         horizon, so it can change course; one that follows another announces that it follows."""
         p, lim, dt = self.params, self.limits, self.dt
         self._expire(t)
-        n = max(1, int(round(p.horizon / dt)))
+        n = max(1, int(round(self.h / dt)))
         th0 = float(pose[2])
         p1 = pose[:2] + arc_displacement(th0, v, w, dt)
         th1 = th0 + w * dt
@@ -359,10 +395,12 @@ class Commitment:
             times.append(tau)
             arc.append(s_next)
         self.x, self.y, self.s, self.heading = np.asarray(cx), np.asarray(cy), np.asarray(cs), np.asarray(ch)
-        self._binding.append(_Announcement(t, np.asarray(times), np.asarray(arc)))
         every = max(1, int(round(p.sample / dt)))
         pick = np.asarray(arc)[every::every]
-        return np.stack([np.interp(pick, self.s, self.x), np.interp(pick, self.s, self.y)], axis=1)
+        out = np.stack([np.interp(pick, self.s, self.x), np.interp(pick, self.s, self.y)], axis=1)
+        self._binding.append(_Announcement(t, self.h, np.asarray(times), np.asarray(arc),
+                                           np.vstack([pose[:2], out])))
+        return out
 
     @staticmethod
     def _point_at_arrays(fs: np.ndarray, cx, cy, s: float) -> np.ndarray:
@@ -390,3 +428,22 @@ class Commitment:
             return 0.0
         j = int(np.clip(np.searchsorted(fs, fs[-1] - over, side="right") - 1, 0, fs.size - 2))
         return wrap_angle(float(fh[-1] - fh[j])) / max(float(fs[-1] - fs[j]), over)
+
+
+def _polyline_distance(q: np.ndarray, pts: np.ndarray, upto: float) -> float:
+    """Distance from a point to the polyline through ``pts`` from its first point up to fractional index
+    ``upto`` (a run's samples: index k is k samples after the beacon)."""
+    upto = min(max(upto, 0.0), pts.shape[0] - 1.0)
+    k = int(math.floor(upto + _EPS))
+    used = pts[:k + 1]
+    frac = upto - k
+    if frac > _EPS and k + 1 < pts.shape[0]:
+        used = np.vstack([used, pts[k] + frac * (pts[k + 1] - pts[k])])
+    if used.shape[0] == 1:
+        return float(math.hypot(q[0] - used[0, 0], q[1] - used[0, 1]))
+    a, b = used[:-1], used[1:]
+    e = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", e, e), 1e-18)
+    u = np.clip(np.einsum("ij,ij->i", q[None, :] - a, e) / L2, 0.0, 1.0)
+    d = a + u[:, None] * e - q[None, :]
+    return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))

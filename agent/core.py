@@ -25,12 +25,14 @@ far as it stays inside the cell and track that point within the robot's limits.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
+from voronav.agent.commit import Commitment, CommitParams, encode_run, predicted, run_horizon, swept
 from voronav.agent.congestion import CongestionParams
 from voronav.agent.control import ControllerParams, UnicycleLimits, track
 from voronav.agent.corridor_client import CorridorParams
@@ -99,6 +101,7 @@ class AgentConfig:
     gate: GateParams = field(default_factory=GateParams)
     deadlock: DeadlockParams = field(default_factory=DeadlockParams)
     make_way: MakeWayParams = field(default_factory=MakeWayParams)
+    commit: CommitParams = field(default_factory=CommitParams)
 
     def __post_init__(self) -> None:
         VariantFlags.of(self.variant)  # ValueError naming the known variants
@@ -181,7 +184,12 @@ class AgentCore:
         self._held_by: tuple[float, tuple[int, ...]] = (-math.inf, ())
         self._standoff: dict[int, tuple[float, float, float]] = {}
         self.last_cell: HalfPlanes | None = None  # the Buffered Voronoi Cell of the last tick (telemetry)
+        self._sweeps: list | None = None  # variant commit: where each neighbour can be now (commit.swept)
+        self._plane_ids: np.ndarray | None = None  # the robot each plane of the last cell is for (commit: several)
         self._orca: ORCAObstacles | None = None  # variant orca: the map's obstacles in RVO2, built on first use
+        # variant commit: the run it announces and keeps to (agent/commit.py)
+        self.commitment = Commitment(cfg.commit, cfg.limits, cfg.dt, cfg.control, self._clearance) \
+            if self.variant.commit else None
 
     # ------------------------------------------------------------------ what the stepper and tests read
     @property
@@ -238,6 +246,8 @@ class AgentCore:
         st = obs.state
         pose = np.array([st.x, st.y, st.theta])
         self.neighbours.hear(obs.beacons)
+        if self.commitment is not None:  # the delay beacons take to arrive: what this robot's commitment covers
+            self.commitment.observe(t, [t - b.t for b in obs.beacons if b.robot != self.id])
         requests: list[ReservationRequest] = []
         self.seq += 1
         beacon = self._beacon(t, st)
@@ -252,7 +262,7 @@ class AgentCore:
             self._plan_from(pose)
         if tracker.update_progress(pose[:2]) > cfg.replan_deviation:
             self._plan_from(pose)
-        nb = self.neighbours.around(t, pose[:2])
+        nb = self._around(t, pose)
         if flags.bvc and self.navigator.note_parked(pose, nb, tracker):
             self._replan(pose, t)
         if self.resolver.yield_over(t):
@@ -284,7 +294,7 @@ class AgentCore:
 
         cell = self._cell(pose, nb) if flags.bvc and len(nb) else None
         self.last_cell = cell
-        target = self._target(cell, stop_index)
+        target = base = self._target(cell, stop_index)
         if flags.orca:
             v, w = self._orca_command(pose, st, target, nb)
         else:
@@ -299,6 +309,10 @@ class AgentCore:
             if flags.bvc:
                 v, w, target = self._unfreeze(t, pose, st, v, w, target, cell, nb, stop_index, queue, retreat)
 
+        if self.commitment is not None:
+            free = (lambda sim: self._free_target(sim, stop_index)) if target is base else \
+                _fixed(target)
+            v, w, beacon = self._commit(t, pose, st, v, w, cell, beacon, free)
         wait, wait_on, wait_corridor = self._wait(cell, nb, stop_index, queue)
         if flags.bvc:
             self._ask(t, nb, wait, wait_on)
@@ -393,12 +407,15 @@ class AgentCore:
         target = None
         cell = None
         if self.variant.bvc:
-            nb = self.neighbours.around(t, pose[:2])
+            nb = self._around(t, pose)
             target = self.make_way.step(t, pose, self.neighbours.beacons, nb, cfg.beacon_timeout)
             if target is not None:
                 cell = self._cell(pose, nb) if len(nb) else None
         if target is None:
             v, w = track(pose, st.v, st.omega, pose[:2], None, cfg.limits, cfg.dt, cfg.control, None)
+            if self.commitment is not None:
+                v, w, beacon = self._commit(t, pose, st, v, w, cell, beacon,
+                                            _fixed(pose[:2]))
         else:
             escape = self.resolver.escape_target(t, pose)
             target = target if escape is None else escape
@@ -407,6 +424,9 @@ class AgentCore:
             if self.resolver.frozen(t, pose, *self._wedged(pose, st, v, w, target, cell)):
                 target = self.resolver.escape_target(t, pose)
                 v, w = track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, self._clearance)
+            if self.commitment is not None:
+                v, w, beacon = self._commit(t, pose, st, v, w, cell, beacon,
+                                            _fixed(target))
         self.last_cell = cell
         tracker = self.tracker
         return Action(Command(self.id, self.seq, t, v, w), beacon, requests,
@@ -461,7 +481,8 @@ class AgentCore:
             k = min(last + 1, path.x.size - 1)
             p = np.array([path.x[k], path.y[k]])
             over = np.flatnonzero(cell.normals @ p > cell.offsets)  # the planes the next sample crosses
-            return WaitKind.CELL, tuple(int(nb.ids[j]) for j in over if j < len(nb)), None
+            owners = self._plane_ids if self._plane_ids is not None else nb.ids
+            return WaitKind.CELL, tuple(sorted({int(owners[j]) for j in over if j < len(owners)})), None
         return WaitKind.NONE, (), None
 
     def _target(self, cell: HalfPlanes | None, stop_index: int | None) -> np.ndarray:
@@ -479,8 +500,99 @@ class AgentCore:
         cfg = self.cfg
         lag = np.maximum(nb.age, cfg.dt) if self.variant.lag_aware else np.full(len(nb), cfg.dt)
         reach = np.minimum(cfg.limits.v_max, nb.speed + cfg.limits.a_max * lag) * lag
+        self._plane_ids = None
+        if self._sweeps is not None:  # variant commit: one plane per sample of each neighbour's committed run
+            pts, radii, buf, ids = [], [], [], []
+            for j, sw in enumerate(self._sweeps):
+                if sw is None:
+                    sw = (nb.p[j:j + 1], float(reach[j]))
+                pts.append(sw[0])
+                m = sw[0].shape[0]
+                radii.append(np.full(m, nb.r[j]))
+                buf.append(np.full(m, sw[1]))
+                ids.append(np.full(m, nb.ids[j], np.int64))
+            self._plane_ids = np.concatenate(ids)
+            return buffered_voronoi_cell(pose[:2], cfg.robot_radius, np.vstack(pts), np.concatenate(radii),
+                                         np.concatenate(buf), self_id=self.id, neighbour_ids=self._plane_ids)
         return buffered_voronoi_cell(pose[:2], cfg.robot_radius, nb.p, nb.r, reach, self_id=self.id,
                                      neighbour_ids=nb.ids)
+
+    # ------------------------------------------------------------------ variant commit
+    def _around(self, t: float, pose: np.ndarray) -> Neighbours:
+        """The neighbours heard nearby; in variant commit each placed where its committed run says it is now,
+        with the stretch of run it can be on kept for the cell (``_sweeps``)."""
+        nb = self.neighbours.around(t, pose[:2])
+        self._sweeps = None
+        if self.commitment is None:
+            return nb
+        if not len(nb):
+            return nb
+        sweeps, p = [], nb.p.copy()
+        for j, rid in enumerate(nb.ids):
+            b = self.neighbours.beacons[int(rid)]
+            sw = swept(b.x, b.y, b.run, float(nb.age[j]), self.cfg.commit, self.cfg.limits.v_max) if b.run \
+                else None
+            sweeps.append(sw)
+            if sw is not None:
+                p[j] = sw[0][-1]
+        self._sweeps = sweeps
+        return dataclasses.replace(nb, p=p)
+
+    def _free_target(self, sim: np.ndarray, stop_index: int | None) -> np.ndarray:
+        """Where the robot would drive from a forecast pose with no neighbours: the look-ahead point on its path
+        from the nearest sample ahead of its progress (never past the stop point), or its holding spot."""
+        tracker = self.tracker
+        if self.gate is not None:
+            _, spot = self.gate.hold(self.waiting, stop_index, tracker)
+            if spot is not None:
+                return spot
+        path = tracker.path
+        lo = tracker.progress
+        hi = min(path.x.size, lo + tracker.params.progress_window)
+        k = lo + int(np.argmin(np.hypot(path.x[lo:hi] - sim[0], path.y[lo:hi] - sim[1])))
+        last = int(np.searchsorted(path.s, path.s[k] + tracker.params.lookahead, side="right") - 1)
+        last = max(k, min(last, path.x.size - 1))
+        while last + 1 < path.x.size and path.s[last] - path.s[k] < 1e-6 and last - k < tracker.params.turn_samples:
+            last += 1
+        if stop_index is not None:
+            last = min(last, max(stop_index, lo))
+        if last >= path.x.size - 1:
+            return np.asarray(self.goal, float)
+        return np.array([path.x[last], path.y[last]])
+
+    def _cell_at(self, t: float, pose: np.ndarray):
+        """For the forecast: ``cell_at(τ, xy)``, the cell at xy among the neighbours heard now, each where its run
+        says it will be at τ (held at the run's end past its horizon), one without a run where it was, the tube as
+        the buffer. Optimistic on purpose: the forecast is what the robot announces it may do, not what it does; a
+        tick is only driven inside the cell of what the robot knows then, and stopping always keeps the promise. A
+        forecast that assumed every neighbour grows by its age would announce standing still for ever."""
+        cfg = self.cfg
+        nb = self.neighbours.around(t, pose[:2])
+        if not len(nb):
+            return None
+        rows = [(self.neighbours.beacons[int(rid)], float(r)) for rid, r in zip(nb.ids, nb.r)]
+        ids = nb.ids
+
+        def cell_at(tau: float, xy: np.ndarray) -> HalfPlanes:
+            pts, buf = np.empty((len(rows), 2)), np.empty(len(rows))
+            for j, (b, _) in enumerate(rows):
+                got = None
+                if b.run:
+                    age = min(tau - b.t, run_horizon(b.run, cfg.commit))
+                    got = predicted(b.x, b.y, b.run, age, cfg.commit, cfg.limits.v_max)
+                pts[j], buf[j] = got if got is not None else (np.array([b.x, b.y]), cfg.commit.tube)
+            return buffered_voronoi_cell(xy, cfg.robot_radius, pts, nb.r, buf, self_id=self.id, neighbour_ids=ids)
+        return cell_at
+
+    def _commit(self, t: float, pose: np.ndarray, st: RobotState, v: float, w: float, cell: HalfPlanes | None,
+                beacon: Beacon, free) -> tuple[float, float, Beacon]:
+        """Variant commit: the command that keeps the robot's announced runs, and this tick's beacon with the
+        run it announces now."""
+        c = self.commitment
+        v, w = c.drive(t, pose, st.v, st.omega, (v, w), cell)
+        pts = c.announce(t, pose, v, w, free, self._cell_at(t, pose))
+        p = self.cfg.commit
+        return v, w, dataclasses.replace(beacon, run=encode_run(st.x, st.y, pts, p.sample, p.quantum))
 
     def _orca_command(self, pose: np.ndarray, st: RobotState, target: np.ndarray,
                       nb: Neighbours) -> tuple[float, float]:
@@ -512,6 +624,12 @@ class AgentCore:
             c = float(grid.lookup(x, y))
             return (c if c > near else float(world.distance_to_obstacles(x, y))) - margin
         return clearance
+
+
+def _fixed(point):
+    """A forecast's target that stays where it is (a detour's end, a holding spot, the robot's own place)."""
+    fixed = np.array(point[:2], float)
+    return lambda sim: fixed
 
 
 def build_agent_core(sc: Scenario, spec: AgentSpec, *, lattice: Lattice | None = None,

@@ -17,6 +17,7 @@ class VariantFlags:
     congestion: bool  # congestion replanning (Algorithm 2)
     corridors: bool  # corridor reservation (Section V)
     orca: bool  # the ORCA baseline instead of the cell
+    commit: bool = False  # committed runs: announce the next seconds of motion, keep to them (agent/commit.py)
 
     @staticmethod
     def of(name: str, *, lag_aware: bool = True) -> VariantFlags:
@@ -26,7 +27,9 @@ class VariantFlags:
             v = Variant(name)
         except ValueError:
             raise ValueError(f"unknown variant {name!r}; known: {', '.join(Variant)}") from None
-        layered = (Variant.INDEPENDENT, Variant.BVC, Variant.BVC_LAG, Variant.CONGESTION, Variant.FULL)
+        layered = (Variant.INDEPENDENT, Variant.BVC, Variant.BVC_LAG, Variant.CONGESTION, Variant.FULL,
+                   Variant.COMMIT)
         depth = layered.index(v) if v in layered else -1
         return VariantFlags(name=v, bvc=depth >= 1, lag_aware=lag_aware and depth >= 2,
-                            congestion=depth >= 3, corridors=depth >= 4, orca=v is Variant.ORCA)
+                            congestion=depth >= 3, corridors=depth >= 4, orca=v is Variant.ORCA,
+                            commit=depth >= 5)

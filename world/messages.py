@@ -18,7 +18,8 @@ import msgpack
 
 from voronav.world.errors import VoronavError
 
-PROTOCOL_VERSION = 3  # 2: optional fields (None), corridor states as messages, wait reports; 3: make-way asks
+PROTOCOL_VERSION = 4  # 2: optional fields (None), corridor states as messages, wait reports; 3: make-way asks;
+# 4: committed runs in beacons
 
 
 # ------------------------------------------------------------------------------------------- vocabularies
@@ -28,7 +29,8 @@ class Variant(StrEnum):
     ``independent``: each robot follows its own lattice path, no avoidance (the paper's "AD* Planner" column);
     ``bvc``: + Buffered Voronoi Cell following with a one-tick buffer (the plain method); ``bvc-lag``: + the
     lag-aware buffer; ``congestion``: + congestion replanning; ``full``: + corridor reservation (the paper's
-    method); ``orca``: the lattice path followed with ORCA instead of BVC (a baseline).
+    method); ``commit``: + committed runs, ``full`` made lag-tolerant (beyond the paper: ``agent/commit.py``);
+    ``orca``: the lattice path followed with ORCA instead of BVC (a baseline).
     """
 
     INDEPENDENT = "independent"
@@ -36,6 +38,7 @@ class Variant(StrEnum):
     BVC_LAG = "bvc-lag"
     CONGESTION = "congestion"
     FULL = "full"
+    COMMIT = "commit"
     ORCA = "orca"
 
 
@@ -101,7 +104,9 @@ class Beacon:
     where it is going (``aim``: its path ahead as flattened x, y pairs), so that a robot parked at its goal in
     its way can make way and knows when it has passed (``agent/makeway.py``). Both are empty while it drives
     freely, so the common beacon stays small. Near a corridor's mouth it says which corridor it is bound for
-    (``bound_for``): a mouth queue is of the robots bound for that corridor (``agent/gate.py``)."""
+    (``bound_for``): a mouth queue is of the robots bound for that corridor (``agent/gate.py``). A robot of
+    variant ``commit`` announces where it will be over the next seconds (``run``: whole centimetres from its
+    position, ``agent/commit.py``), and keeps to it."""
 
     TAG: ClassVar[str] = "beacon"
     robot: int
@@ -117,6 +122,7 @@ class Beacon:
     waits_on: list[int] = field(default_factory=list)
     aim: list[float] = field(default_factory=list)
     bound_for: int | None = None  # the corridor whose mouth queue it is in (None: none)
+    run: list[int] = field(default_factory=list)  # variant commit: its committed run (agent/commit.encode_run)
 
 
 @dataclass(frozen=True)

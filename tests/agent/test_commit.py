@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from voronav.agent.bvc import buffered_voronoi_cell
-from voronav.agent.commit import Commitment, CommitParams, decode_run, encode_run, swept
+from voronav.agent.commit import Commitment, CommitParams, decode_run, encode_run, run_horizon, swept
 from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, track
 
 LIM = UnicycleLimits(v_max=1.0, omega_max=2.0, a_max=1.0, alpha_max=4.0, radius=0.3)
@@ -36,7 +36,8 @@ def test_a_robot_standing_still_is_a_point_and_an_expired_run_grows_by_v_max():
     run = encode_run(3.0, 4.0, np.array([[3.0, 4.0]] * 7), 0.2, 0.01)
     pts, buf = swept(3.0, 4.0, run, 1.0, P, 1.0)
     assert np.allclose(pts, [3.0, 4.0]) and buf == pytest.approx(P.tube + 0.01)
-    pts, buf = swept(3.0, 4.0, run, P.horizon + 0.5, P, 1.0)
+    assert run_horizon(run, P) == pytest.approx(1.4)  # seven points 0.2 s apart
+    pts, buf = swept(3.0, 4.0, run, 1.4 + 0.5, P, 1.0)
     assert buf == pytest.approx(P.tube + 0.01 + 0.5)
 
 
@@ -98,7 +99,12 @@ def test_two_robots_whose_cells_come_from_runs_never_touch(delay, offset, gap, l
     ]
     for r in robots:
         r["c"] = Commitment(P, LIM, DT, ControllerParams(), None)
-    sent: list[list[tuple[float, float, float, list[int]]]] = [[], []]
+    # before the start each stood still and said so, in a run that bound it up to t = 0 (so each has heard the
+    # other from the first tick; past that run's end a receiver grows it by v_max per second of age)
+    sent: list[list[tuple[float, float, float, list[int]]]] = [
+        [(-lag * DT, float(r["pose"][0]), float(r["pose"][1]),
+          encode_run(float(r["pose"][0]), float(r["pose"][1]), np.tile(r["pose"][:2], (max(lag, 1), 1)), P.sample,
+                     P.quantum))] for r in robots]
     for k in range(100):
         t = k * DT
         outs = []
@@ -118,3 +124,31 @@ def test_two_robots_whose_cells_come_from_runs_never_touch(delay, offset, gap, l
             r["pose"], r["v"], r["w"] = new_pose, v, w
         d = float(np.hypot(*(robots[0]["pose"][:2] - robots[1]["pose"][:2])))
         assert d >= 2 * R - 1e-6, f"t={t:.1f}: {d:.3f} m apart"
+
+
+def test_the_horizon_is_the_delay_beacons_take_to_arrive():
+    """C: the oldest beacon age on arrival over the window, in whole samples, from one sample to ``horizon``; it
+    falls back once the old ages leave the window."""
+    c = Commitment(P, LIM, DT, ControllerParams(), None)
+    assert c.observe(0.0, []) == pytest.approx(P.sample)  # nothing heard: one tick
+    assert c.observe(0.1, [0.1, 0.1]) == pytest.approx(0.1)
+    assert c.observe(0.2, [0.1, 1.0]) == pytest.approx(1.0)
+    assert c.observe(0.3, [1.04]) == pytest.approx(1.1)  # rounded up to whole samples
+    assert c.observe(0.4, [7.0]) == pytest.approx(P.horizon)  # at most the horizon
+    assert c.observe(0.4 + P.window + 0.05, [0.1]) == pytest.approx(0.1)  # the old ages have left the window
+
+
+def test_with_no_lag_a_run_binds_only_the_tick_already_chosen():
+    """C = one tick: the run is where this tick's command takes the robot; the next tick's command is free (the
+    variant then drives as full does)."""
+    c = Commitment(P, LIM, DT, ControllerParams(), None)
+    c.observe(0.0, [0.1])
+    pose = np.array([0.0, 0.0, 0.0])
+    v, w = c.drive(0.0, pose, 0.5, 0.0, (0.5, 0.0), None)
+    pts = c.announce(0.0, pose, v, w, lambda sim: np.array([5.0, 0.0]))
+    assert pts.shape == (1, 2) and pts[0] == pytest.approx([0.05, 0.0])
+    run = encode_run(0.0, 0.0, pts, P.sample, P.quantum)
+    assert run_horizon(run, P) == pytest.approx(0.1)
+    nxt = np.array([0.05, 0.0, 0.0])
+    turn = (0.4, 2.0)  # a sharp turn the run did not announce: allowed, nothing binds the next tick
+    assert c.drive(0.1, nxt, 0.5, 0.0, turn, None) == pytest.approx(turn)
