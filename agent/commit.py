@@ -13,15 +13,14 @@ later command is bound (the variant drives as ``full`` does, with its neighbours
 disks grown by their age). A channel that delays others' beacons to a robot is assumed to delay its own as much.
 
 **The promise.** Let a beacon sent at ``t_b`` announce the run ``T_b(τ)``, ``τ ∈ [t_b, t_b + C]``. For every τ
-in that window the robot is within ``tube`` of the curve ``T_b`` between ``T_b(t_b)`` and ``T_b(τ)``: it goes
-along the announced curve, never ahead of the announced schedule, and may fall behind it or
-stop (a stop is always inside the tube: braking keeps its curvature, see below). A change of course is announced
-before it is driven: the curve's geometry is frozen as far as any announcement of the last C seconds reached
-(``frozen``), and only beyond that does a new forecast (the robot's own controller driven towards its target,
-with no neighbours, :meth:`Commitment.announce`) add geometry. Each tick's command is the core's, if its tick and
-the braking run after it keep the promise of every announcement still binding; else one that follows the
-committed curve; else braking at the last verified curvature. So the promise is an invariant: each tick ends
-where a braking run that keeps it can start (:meth:`Commitment.drive`).
+in that window the robot is within ``tube`` of the polyline ``T_b`` between ``T_b(t_b)`` and ``T_b(τ)``: it goes
+along the announced run, never ahead of its schedule, and may fall behind it or stop. The robot checks exactly
+that, against every run it sent in the last C (:meth:`Commitment.keeps`), so what it keeps is what a receiver
+concludes. A change of course is announced before it is driven: a new run goes along the newest binding run for
+as long as that binds (its geometry is promised), and only after that does a forecast (the robot's own controller
+towards its target, inside the cells of the neighbours where their runs put them, :meth:`Commitment.announce`)
+add geometry. Each tick's command is the core's, if its tick and the braking run after it keep every run still
+binding; else one that follows the newest run; else braking at the last curvature (:meth:`Commitment.drive`).
 
 **What a receiver knows.** Holding j's newest beacon, of age ``a <= C``, robot i knows that j is in
 ``S_j = T_b([t_b, t_b + a]) ⊕ (tube + q)`` now (q the quantisation). The cell takes one half-plane per sample of
@@ -51,9 +50,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from voronav.agent.bvc import HalfPlanes, furthest_inside_along_path
-from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, track, wrap_angle
+from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, track
 
 _EPS = 1e-6
+EXACT = 0.005  # m: a tick's arc (0.1 m at up to 2 rad/m) is this close to its chord
 
 
 @dataclass(frozen=True)
@@ -94,18 +94,22 @@ def run_horizon(run, params: CommitParams) -> float:
     return min(n * run[0] / 1000.0, params.horizon)
 
 
-def swept(x0: float, y0: float, run, age: float, params: CommitParams, v_max: float
+def swept(x0: float, y0: float, run, age: float, params: CommitParams, v_max: float, dt: float | None = None
           ) -> tuple[np.ndarray, float] | None:
     """Where a neighbour can be now by its beacon's run, as sample points and one buffer for each (see the module
     docstring): the curve from its position to the announced point ``age`` s on (to the horizon's end when the
     beacon is older), the buffer ``tube + quantum + h/2`` plus ``v_max·(age - horizon)`` past the horizon. None
-    when the beacon carries no run."""
+    when the beacon carries no run. With the tick ``dt`` given and a sample a tick: a beacon at most a tick old
+    is the run's first point, where the tick's command (chosen when the beacon was sent) took the robot, within
+    the quantum and the arc's sagitta (``EXACT``)."""
     dec = decode_run(x0, y0, run)
     if dec is None:
         return None
     sample, quantum, pts = dec
     horizon = run_horizon(run, params)
     until = min(max(age, 0.0), horizon)
+    if dt is not None and sample <= dt + _EPS and until <= sample + _EPS and pts.shape[0] > 1:
+        return (pts[0] + min(until / sample, 1.0) * (pts[1] - pts[0]))[None, :], quantum + EXACT
     k = int(math.floor(until / sample + _EPS))
     used = pts[:k + 1]
     frac = until / sample - k
@@ -139,13 +143,15 @@ def predicted(x0: float, y0: float, run, age: float, params: CommitParams, v_max
 class _Announcement:
     t: float
     h: float  # s: how long it binds
-    times: np.ndarray  # (m,) sim times
-    arc: np.ndarray  # (m,) arc length along the committed curve at those times (the schedule)
-    pts: np.ndarray | None = None  # (k, 2) the run as announced: the robot's position, then a point every sample
+    pts: np.ndarray  # (k, 2) the run as announced: the robot's position, then a point every sample
 
 
 class Commitment:
-    """One robot's committed curve, its announcements still binding and the command that keeps them."""
+    """One robot's announcements still binding, the command that keeps them and the run it announces next.
+
+    The runs as announced are the whole state: the promise is checked against them (:meth:`keeps`, what a
+    receiver concludes), the robot follows the newest of them when the core's command would break one, and a new
+    run goes along the newest while that still binds (its geometry is promised) and is a forecast after."""
 
     def __init__(self, params: CommitParams, limits: UnicycleLimits, dt: float, control: ControllerParams,
                  clearance: Callable[[float, float], float] | None) -> None:
@@ -154,11 +160,6 @@ class Commitment:
         self.dt = dt
         self.control = control
         self.clearance = clearance
-        # the committed curve: samples about a tick apart, their arc length (absolute: it only grows) and heading
-        self.x = np.zeros(0)
-        self.y = np.zeros(0)
-        self.s = np.zeros(0)
-        self.heading = np.zeros(0)
         self._binding: list[_Announcement] = []
         self.h = params.horizon  # s: C of the next announcement (``observe`` sets it)
         self._ages: list[tuple[float, float]] = []  # (t, the oldest beacon age heard then) over the window
@@ -166,7 +167,7 @@ class Commitment:
         self.refused = 0  # ticks whose core command broke the promise
         self.braked = 0  # ticks that fell back on braking
 
-    # ------------------------------------------------------------------ the promise
+    # ------------------------------------------------------------------ the horizon
     def observe(self, t: float, ages) -> float:
         """Choose C from the beacon ages heard: the oldest over the last ``window`` s plus ``margin``, rounded up
         to whole samples, from one sample to ``horizon``. A channel that delays others' beacons to this robot is
@@ -178,69 +179,24 @@ class Commitment:
         self.h = min(p.horizon, max(p.sample, math.ceil(need / p.sample - _EPS) * p.sample))
         return self.h
 
+    # ------------------------------------------------------------------ the promise
     def _expire(self, t: float) -> None:
         self._binding = [a for a in self._binding if a.t + a.h >= t - _EPS]
 
-    def cap(self, tau: float) -> float:
-        """The furthest arc length the robot may have reached at ``tau`` (+inf with nothing binding then)."""
-        out = math.inf
-        for a in self._binding:
-            if tau <= a.t + a.h + _EPS:
-                out = min(out, float(np.interp(tau, a.times, a.arc)))
-        return out
-
-    def frozen(self) -> float:
-        """Arc length up to which the curve's geometry is promised (-inf with nothing binding)."""
-        return max((float(a.arc[-1]) for a in self._binding), default=-math.inf)
-
-    def _project(self, q: np.ndarray) -> tuple[float, float]:
-        """(distance to the committed curve, arc length of the nearest point) of a point."""
-        if self.x.size == 0:
-            return math.inf, 0.0
-        if self.x.size == 1:
-            return float(math.hypot(q[0] - self.x[0], q[1] - self.y[0])), float(self.s[0])
-        ax, ay, bx, by = self.x[:-1], self.y[:-1], self.x[1:], self.y[1:]
-        ex, ey = bx - ax, by - ay
-        L2 = np.maximum(ex * ex + ey * ey, 1e-18)
-        u = np.clip(((q[0] - ax) * ex + (q[1] - ay) * ey) / L2, 0.0, 1.0)
-        cx, cy = ax + u * ex, ay + u * ey
-        d = np.hypot(cx - q[0], cy - q[1])
-        # of the (near) nearest segments the first: a curve that doubles back is followed in its order
-        k = int(np.flatnonzero(d <= d.min() + 1e-9)[0])
-        return float(d[k]), float(self.s[k] + u[k] * (self.s[k + 1] - self.s[k]))
-
-    def _distance(self, q: np.ndarray, upto: float) -> float:
-        """Distance from a point to the committed curve up to arc length ``upto`` (+inf for an empty one)."""
-        if self.x.size == 0:
-            return math.inf
-        if self.x.size == 1 or upto <= self.s[0]:
-            return float(math.hypot(q[0] - self.x[0], q[1] - self.y[0]))
-        ax, ay, bx, by = self.x[:-1], self.y[:-1], self.x[1:], self.y[1:]
-        ds = self.s[1:] - self.s[:-1]
-        live = self.s[:-1] <= upto + 1e-12
-        u_max = np.where(ds > 1e-12, np.clip((upto - self.s[:-1]) / np.maximum(ds, 1e-12), 0.0, 1.0), 1.0)
-        ex, ey = bx - ax, by - ay
-        L2 = np.maximum(ex * ex + ey * ey, 1e-18)
-        u = np.clip(((q[0] - ax) * ex + (q[1] - ay) * ey) / L2, 0.0, u_max)
-        d = np.hypot(ax + u * ex - q[0], ay + u * ey - q[1])
-        return float(np.min(np.where(live, d, np.inf)))
-
-    def keeps(self, t: float, points: np.ndarray, times: np.ndarray) -> bool:
-        """True when every point is where every binding run, as announced, says the robot can be at its time:
-        within the tube of the run's polyline from its start to the announced point then (always true with
-        nothing binding). This is what a receiver concludes (``swept``), so it holds whatever the committed curve
-        the runs were made from."""
+    def _keepable(self, q, tau: float) -> bool:
+        """Whether the robot may be at q at time tau: within the tube of every run still binding then, on its
+        polyline from its start to the announced point at tau."""
         tube = self.params.tube + _EPS
         for a in self._binding:
-            if a.pts is None:
-                continue
-            for q, tau in zip(points, times):
-                age = float(tau) - a.t
-                if age > a.h + _EPS:
-                    continue
-                if _polyline_distance(q, a.pts, age / self.params.sample) > tube:
-                    return False
+            age = float(tau) - a.t
+            if age <= a.h + _EPS and _polyline_distance(q, a.pts, age / self.params.sample) > tube:
+                return False
         return True
+
+    def keeps(self, t: float, points: np.ndarray, times: np.ndarray) -> bool:
+        """True when every point is where every binding run, as announced, says the robot can be at its time
+        (always true with nothing binding). This is what a receiver concludes (``swept``)."""
+        return all(self._keepable(q, tau) for q, tau in zip(points, times))
 
     def _run(self, pose: np.ndarray, v: float, w: float, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The tick's end and the braking run after it (keeping the tick's curvature), as points and times."""
@@ -261,30 +217,31 @@ class Commitment:
     # ------------------------------------------------------------------ the tick
     def drive(self, t: float, pose: np.ndarray, v_now: float, w_now: float, wanted: tuple[float, float],
               cell: HalfPlanes | None) -> tuple[float, float]:
-        """This tick's command, the first that keeps the promise of every binding announcement: following the
-        committed curve (pure pursuit of a point a braking distance ahead on it, no further than it stays in the
-        cell), at that speed or slower on the same arc; ``wanted`` (the core's); turning on the spot towards the
-        curve; else braking at the last verified curvature, which always keeps it (the invariant)."""
+        """This tick's command, the first that keeps every binding run for the tick and the braking run after it:
+        ``wanted`` (the core's); following the newest run (pure pursuit of a point on it a braking distance ahead,
+        no further than it stays in the cell) at that speed, half or a quarter of it; else braking at the last
+        curvature."""
         self._expire(t + self.dt)
         lim, dt = self.limits, self.dt
-        if not self._binding or self.x.size == 0:
+        if not self._binding:
             self._kappa = wanted[1] / wanted[0] if wanted[0] > 1e-9 else self._kappa
             return wanted
         cands: list[tuple[float, float]] = [wanted]
-        _, s_here = self._project(pose[:2])
-        k = int(np.clip(np.searchsorted(self.s, s_here, side="right") - 1, 0, self.x.size - 1))
-        ahead = min(max(self.params.follow_min, 1.2 * v_now * v_now / (2 * lim.a_max) + 0.1), self.params.lookahead)
-        last = int(np.searchsorted(self.s, s_here + ahead, side="right") - 1)
-        if cell is not None and len(cell):
-            last = min(last, furthest_inside_along_path(cell, self.x, self.y, k))
-        last = max(k, min(last, self.x.size - 1))
-        target = (float(self.x[last]), float(self.y[last]))
-        fv, fw = track(pose, v_now, w_now, target, cell, lim, dt, self.control, self.clearance)
-        v_floor = max(0.0, v_now - lim.a_max * dt)
-        for f in (1.0, 0.5, 0.25):
-            v = max(v_floor, fv * f)
-            cands.append((v, fw * v / fv if fv > 1e-9 else fw))
-        cands.append((v_floor, fw if v_floor < 1e-9 else self._kappa * v_floor))
+        ref = self._binding[-1].pts
+        if ref.shape[0] > 1:
+            ahead = min(max(self.params.follow_min, 1.2 * v_now * v_now / (2 * lim.a_max) + 0.1),
+                        self.params.lookahead)
+            s_ref = _arc(ref)
+            s_here = _project(pose[:2], ref, s_ref)
+            fine = np.linspace(s_here, min(s_here + ahead, float(s_ref[-1])), 8)
+            xs, ys = np.interp(fine, s_ref, ref[:, 0]), np.interp(fine, s_ref, ref[:, 1])
+            last = furthest_inside_along_path(cell, xs, ys, 0) if cell is not None and len(cell) else 7
+            fv, fw = track(pose, v_now, w_now, (float(xs[last]), float(ys[last])), cell, lim, dt, self.control,
+                           self.clearance)
+            v_floor = max(0.0, v_now - lim.a_max * dt)
+            for f in (1.0, 0.5, 0.25):
+                v = max(v_floor, fv * f)
+                cands.append((v, fw * v / fv if fv > 1e-9 else fw))
         for v, w in cands:
             if self.keeps(t, *self._run(pose, v, w, t)):
                 if (v, w) != wanted:
@@ -293,7 +250,7 @@ class Commitment:
                 return float(v), float(w)
         self.refused += 1
         self.braked += 1
-        v = v_floor
+        v = max(0.0, v_now - lim.a_max * dt)
         if v > 1e-9:
             w = float(np.clip(self._kappa * v, -lim.omega_max, lim.omega_max))
         else:  # stopped: turning on the spot moves it nowhere
@@ -303,131 +260,81 @@ class Commitment:
     def announce(self, t: float, pose: np.ndarray, v: float, w: float,
                  free_target: Callable[[np.ndarray], np.ndarray],
                  cell_at: Callable[[float, np.ndarray], HalfPlanes | None] | None = None) -> np.ndarray:
-        """After this tick's command (v, w) from ``pose`` at t: the run announced now, points every ``sample``
-        s after the robot's position over the horizon; it becomes binding. Along the frozen curve the schedule
-        speeds up as the drive allows but never past a binding one, and waits at its end while any binds; beyond
-        it the robot's own controller drives towards ``free_target(pose)`` (the forecast), which extends the
-        curve. ``cell_at(τ, xy)`` is the cell at a forecast position among the neighbours where their runs put
-        them at τ: the schedule goes no further along the curve than it stays in it, and the forecast drives
-        inside it. A robot held back thus announces that it stands, and its frozen curve runs out within the
-        horizon, so it can change course; one that follows another announces that it follows."""
+        """After this tick's command (v, w) from ``pose`` at t: the run announced now, a point every ``sample`` s
+        over the horizon C; it becomes binding. The tick's own end first (the command is chosen); then, while the
+        newest run still binds, along it as fast as the drive allows but never where a binding run does not allow
+        (a robot held back announces that it stands); after that a forecast: the robot's own controller towards
+        ``free_target(pose)``, inside ``cell_at(τ, xy)`` (the cell at a forecast position among the neighbours
+        where their runs put them), again only where every binding run allows. So a change of course is
+        announced before it is driven, and a robot standing still announces a point."""
         p, lim, dt = self.params, self.limits, self.dt
         self._expire(t)
         n = max(1, int(round(self.h / dt)))
         th0 = float(pose[2])
         p1 = pose[:2] + arc_displacement(th0, v, w, dt)
-        th1 = th0 + w * dt
-        frozen = self.frozen()
-        sim: np.ndarray | None = None  # (x, y, heading) once past the frozen curve
-        vw = (v, w)
-        if self._binding and self.x.size:
-            # never ahead of a binding schedule, even where the robot's projection on the curve is (it may be,
-            # by up to the tube: a robot inside a bend projects ahead of the distance it drove)
-            _, s0 = self._project(pose[:2])
-            s0 = min(s0, self.cap(t))
-            keep = (self.s >= s0 - p.history) & (self.s <= frozen + 1e-9)
-            cx, cy, cs, ch = list(self.x[keep]), list(self.y[keep]), list(self.s[keep]), list(self.heading[keep])
-            if not cs or cs[0] > s0:
-                cx, cy = [self._point_at(s0)[0]] + cx, [self._point_at(s0)[1]] + cy
-                cs, ch = [s0] + cs, [self._heading_at(s0)] + ch
-            if cs[-1] < frozen - 1e-9 and self.s[-1] > cs[-1]:  # the promised curve ends between two samples
-                fx, fy = self._point_at(frozen)
-                cx, cy, cs, ch = cx + [fx], cy + [fy], cs + [frozen], ch + [self._heading_at(frozen)]
-            d1, s1 = self._project(p1)
-            s1 = max(s0, min(s1, self.cap(t + dt)))
-            end_s = cs[-1]
-            if s1 >= end_s - 1e-6:  # at the frozen curve's end: the forecast goes on from the robot itself
-                sim = np.array([p1[0], p1[1], th1])
-                step = float(math.hypot(p1[0] - cx[-1], p1[1] - cy[-1]))
-                cx.append(float(p1[0])), cy.append(float(p1[1])), cs.append(cs[-1] + step), ch.append(th1)
-                s1 = cs[-1]
-            s1 = min(s1, end_s) if sim is None else s1
-        else:
-            s0 = float(self.s[-1]) + 1.0 if self.s.size else 0.0
-            step = float(math.hypot(p1[0] - pose[0], p1[1] - pose[1]))
-            cx, cy, cs, ch = [float(pose[0]), float(p1[0])], [float(pose[1]), float(p1[1])], [s0, s0 + step], \
-                [th0, th1]
-            s1, end_s = s0 + step, s0
-            sim = np.array([p1[0], p1[1], th1])
-        times, arc = [t, t + dt], [s0, s1]
-        speed = v
-        fs, fh = np.asarray(cs), np.asarray(ch)
+        sim = np.array([p1[0], p1[1], th0 + w * dt])
+        speed, omega = v, w
+        out = [np.array(pose[:2], float), p1.copy()]
+        ref = self._binding[-1] if self._binding else None
+        if ref is not None and ref.pts.shape[0] > 1:
+            s_ref = _arc(ref.pts)
+            s_on = _project(p1, ref.pts, s_ref)
         for j in range(2, n + 1):
             tau = t + j * dt
-            cap = self.cap(tau)
-            if sim is None:  # along the frozen curve
-                # as fast as the drive allows (an upper bound on its progress is all a receiver needs; the
-                # binding schedules, the forecasts that made the curve, keep it to their pace)
-                speed = min(speed + lim.a_max * dt, lim.v_max)
-                want = arc[-1] + speed * dt
-                if cell_at is not None:
-                    here = self._point_at_arrays(fs, cx, cy, arc[-1])
-                    cell = cell_at(tau, here)
-                    if cell is not None and len(cell):
-                        want = min(want, self._inside_upto(cell, cx, cy, cs, arc[-1]))
-                if want < end_s or math.isfinite(cap):
-                    s_next = max(arc[-1], min(want, cap, end_s))
-                    speed = max(0.0, (s_next - arc[-1]) / dt)
-                    times.append(tau)
-                    arc.append(s_next)
-                    continue
-                # past the frozen curve's end while nothing binds it to stay: the forecast from there, this
-                # tick already (a step from the end: ahead of where it can be, which a receiver may assume)
-                sim = np.array([cx[-1], cy[-1], ch[-1]])
-                kap = self._end_curvature(fs, fh)
-                vw = (speed, float(np.clip(kap * speed, -lim.omega_max, lim.omega_max)))
-            # the forecast, beyond it
-            if math.isfinite(cap) and cs[-1] >= cap - 1e-9:  # bound to stay: it may turn on the spot
+            if ref is not None and ref.pts.shape[0] > 1 and tau <= ref.t + ref.h + _EPS and s_on < s_ref[-1] - 1e-6:
+                # along the newest run, whose geometry is promised, as far as the robot's own controller would
+                # take it that way (its step projected on the run: a robot that means to turn away announces
+                # that it stands, so the old geometry runs out and a new one can be announced after it)
                 cell = cell_at(tau, sim[:2]) if cell_at is not None else None
-                tv, tw = track(sim, 0.0, vw[1], free_target(sim), cell, lim, dt, self.control, self.clearance)
-                vw = (0.0, tw if tv <= 1e-9 else 0.0)
-                sim = np.array([sim[0], sim[1], sim[2] + vw[1] * dt])
-            else:
-                cell = cell_at(tau, sim[:2]) if cell_at is not None else None
-                vw = track(sim, vw[0], vw[1], free_target(sim), cell, lim, dt, self.control, self.clearance)
-                d = arc_displacement(float(sim[2]), vw[0], vw[1], dt)
-                sim = np.array([sim[0] + d[0], sim[1] + d[1], sim[2] + vw[1] * dt])
-                step = float(math.hypot(d[0], d[1]))
-                if step > 1e-9:
-                    cx.append(float(sim[0])), cy.append(float(sim[1])), cs.append(cs[-1] + step)
-                    ch.append(float(sim[2]))
-            s_next = cs[-1]
-            times.append(tau)
-            arc.append(s_next)
-        self.x, self.y, self.s, self.heading = np.asarray(cx), np.asarray(cy), np.asarray(cs), np.asarray(ch)
+                tv, tw = track(sim, speed, omega, free_target(sim), cell, lim, dt, self.control, self.clearance)
+                k = int(np.clip(np.searchsorted(s_ref, s_on, side="right") - 1, 0, s_ref.size - 2))
+                seg = ref.pts[k + 1] - ref.pts[k]
+                u = seg / max(float(np.hypot(*seg)), 1e-12)
+                along = max(0.0, float(arc_displacement(float(sim[2]), tv, tw, dt) @ u))
+                s_next = s_on
+                for f in (1.0, 0.5, 0.25):
+                    s_try = min(s_on + along * f, float(s_ref[-1]))
+                    q = np.array([np.interp(s_try, s_ref, ref.pts[:, 0]), np.interp(s_try, s_ref, ref.pts[:, 1])])
+                    if self._keepable(q, tau):
+                        s_next = s_try
+                        break
+                speed = (s_next - s_on) / dt if tv > 1e-9 else 0.0
+                omega = tw
+                s_on = s_next
+                sim = np.array([np.interp(s_on, s_ref, ref.pts[:, 0]), np.interp(s_on, s_ref, ref.pts[:, 1]),
+                                sim[2] + tw * dt])
+                out.append(sim[:2].copy())
+                continue
+            # the forecast
+            cell = cell_at(tau, sim[:2]) if cell_at is not None else None
+            tv, tw = track(sim, speed, omega, free_target(sim), cell, lim, dt, self.control, self.clearance)
+            d = arc_displacement(float(sim[2]), tv, tw, dt)
+            q = sim[:2] + d
+            if tv > 1e-9 and not self._keepable(q, tau):
+                tv, q = 0.0, sim[:2].copy()
+            speed, omega = tv, tw
+            sim = np.array([q[0], q[1], sim[2] + tw * dt])
+            out.append(sim[:2].copy())
         every = max(1, int(round(p.sample / dt)))
-        pick = np.asarray(arc)[every::every]
-        out = np.stack([np.interp(pick, self.s, self.x), np.interp(pick, self.s, self.y)], axis=1)
-        self._binding.append(_Announcement(t, self.h, np.asarray(times), np.asarray(arc),
-                                           np.vstack([pose[:2], out])))
-        return out
+        run = np.asarray(out)[::every]
+        self._binding.append(_Announcement(t, self.h, run))
+        return run[1:]
 
-    @staticmethod
-    def _point_at_arrays(fs: np.ndarray, cx, cy, s: float) -> np.ndarray:
-        return np.array([np.interp(s, fs, cx[:fs.size]), np.interp(s, fs, cy[:fs.size])])
 
-    @staticmethod
-    def _inside_upto(cell: HalfPlanes, cx, cy, cs, s_from: float) -> float:
-        """The furthest arc length from ``s_from`` that the curve's samples stay inside the cell."""
-        xs, ys, ss = np.asarray(cx), np.asarray(cy), np.asarray(cs)
-        k = int(np.clip(np.searchsorted(ss, s_from, side="right") - 1, 0, ss.size - 1))
-        last = furthest_inside_along_path(cell, xs, ys, k)
-        return float(ss[last]) if last > k or cell.contains(np.array([xs[k], ys[k]])) else s_from
+def _arc(pts: np.ndarray) -> np.ndarray:
+    """Cumulative arc length along a polyline's points."""
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
 
-    def _point_at(self, s: float) -> tuple[float, float]:
-        return float(np.interp(s, self.s, self.x)), float(np.interp(s, self.s, self.y))
 
-    def _heading_at(self, s: float) -> float:
-        k = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, self.s.size - 1))
-        return float(self.heading[k])
-
-    @staticmethod
-    def _end_curvature(fs: np.ndarray, fh: np.ndarray, over: float = 0.1) -> float:
-        """The curvature of the curve's last ``over`` m (heading change over arc length; 0 when shorter)."""
-        if fs.size < 2 or fs[-1] - fs[0] < 1e-6:
-            return 0.0
-        j = int(np.clip(np.searchsorted(fs, fs[-1] - over, side="right") - 1, 0, fs.size - 2))
-        return wrap_angle(float(fh[-1] - fh[j])) / max(float(fs[-1] - fs[j]), over)
+def _project(q: np.ndarray, pts: np.ndarray, s: np.ndarray) -> float:
+    """Arc length of the point of a polyline nearest q (the first of equally near ones)."""
+    a, b = pts[:-1], pts[1:]
+    e = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", e, e), 1e-18)
+    u = np.clip(np.einsum("ij,ij->i", q[None, :] - a, e) / L2, 0.0, 1.0)
+    d = np.hypot(*(a + u[:, None] * e - q[None, :]).T)
+    k = int(np.flatnonzero(d <= d.min() + 1e-9)[0])
+    return float(s[k] + u[k] * (s[k + 1] - s[k]))
 
 
 def _polyline_distance(q: np.ndarray, pts: np.ndarray, upto: float) -> float:

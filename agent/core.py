@@ -530,7 +530,8 @@ class AgentCore:
         sweeps, p = [], nb.p.copy()
         for j, rid in enumerate(nb.ids):
             b = self.neighbours.beacons[int(rid)]
-            sw = swept(b.x, b.y, b.run, float(nb.age[j]), self.cfg.commit, self.cfg.limits.v_max) if b.run \
+            sw = swept(b.x, b.y, b.run, float(nb.age[j]), self.cfg.commit, self.cfg.limits.v_max, self.cfg.dt) \
+                if b.run \
                 else None
             sweeps.append(sw)
             if sw is not None:

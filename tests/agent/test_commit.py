@@ -80,7 +80,7 @@ def test_a_robot_is_always_where_every_run_it_announced_says_it_can_be(targets, 
             age = now - tb
             if age > P.horizon:
                 continue
-            pts, buf = swept(xb, yb, rb, age, P, LIM.v_max)
+            pts, buf = swept(xb, yb, rb, age, P, LIM.v_max, DT)
             gap = float(np.min(np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1])))
             assert gap <= buf + 1e-9, f"t={now:.1f}: {gap:.3f} m from the run sent at {tb:.1f} (buffer {buf:.3f})"
 
@@ -114,7 +114,7 @@ def test_two_robots_whose_cells_come_from_runs_never_touch(delay, offset, gap, l
             cell = None
             if heard:
                 tb, xb, yb, rb = heard[-1]
-                pts, buf = swept(xb, yb, rb, t - tb, P, LIM.v_max)
+                pts, buf = swept(xb, yb, rb, t - tb, P, LIM.v_max, DT)
                 cell = buffered_voronoi_cell(r["pose"][:2], R, pts, np.full(len(pts), R), np.full(len(pts), buf),
                                              self_id=i, neighbour_ids=np.full(len(pts), 1 - i))
             wanted = track(r["pose"], r["v"], r["w"], r["goal"], cell, LIM, DT)
@@ -152,3 +152,18 @@ def test_with_no_lag_a_run_binds_only_the_tick_already_chosen():
     nxt = np.array([0.05, 0.0, 0.0])
     turn = (0.4, 2.0)  # a sharp turn the run did not announce: allowed, nothing binds the next tick
     assert c.drive(0.1, nxt, 0.5, 0.0, turn, None) == pytest.approx(turn)
+
+
+def test_a_beacon_a_tick_old_is_where_the_ticks_chosen_command_took_the_robot():
+    """With the tick given, a beacon one tick old is the run's first point (the command was chosen when it was
+    sent), with only the quantum and the arc's sagitta as buffer; without it, the stretch with the tube."""
+    from voronav.agent.commit import EXACT
+
+    line = np.array([[0.1 * k, 0.0] for k in range(1, 11)])  # 1 m/s east, a point every 0.1 s
+    run = encode_run(0.0, 0.0, line, 0.1, 0.01)
+    pts, buf = swept(0.0, 0.0, run, DT, P, 1.0, DT)
+    assert pts.shape == (1, 2) and pts[0] == pytest.approx([0.1, 0.0]) and buf == pytest.approx(0.01 + EXACT)
+    pts, buf = swept(0.0, 0.0, run, DT, P, 1.0)
+    assert pts.shape[0] == 2 and buf == pytest.approx(P.tube + 0.01 + 0.05)
+    pts, buf = swept(0.0, 0.0, run, 3 * DT, P, 1.0, DT)  # older: the stretch again (it may have fallen behind)
+    assert pts.shape[0] == 4 and buf == pytest.approx(P.tube + 0.01 + 0.05)
