@@ -139,3 +139,21 @@ def test_env2_with_sixty_robots_at_two_metres_every_robot_arrives():
     corridor C3 for 270 s). About two minutes in-process."""
     m = run_inprocess(load_scenario("env2", agents=60, spacing=2.0)).metrics
     assert m.success_rate == 1.0 and m.collided == 0
+
+
+@pytest.mark.slow
+def test_under_a_second_of_beacon_delay_committed_runs_get_every_robot_through():
+    """env1 with five robots and every beacon a second late: the paper's method leaves robots standing at the
+    corridor mouths (2 of 5 at the time limit when measured), variant commit gets all five through, with no
+    contact of any kind (the independent validator agrees)."""
+    from dataclasses import replace
+
+    from voronav.world.scenario import ChannelModel, ChannelSpec
+
+    sc = load_scenario("env1", agents=5, spacing=4.0)
+    sc = replace(sc, channel=ChannelModel(ChannelSpec(delay_ms=1000.0), ChannelSpec()))
+    res = run_inprocess(sc, variant="commit")
+    m = res.metrics
+    assert m.success_rate == 1.0 and m.robot_contact == 0 and m.obstacle_contact == 0, m
+    assert m.min_separation > 0.0
+    assert validate_run(sc.world, res.poses, sc.robot.radius, Limits.from_robot(sc.robot), sc.dt) == []

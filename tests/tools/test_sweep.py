@@ -234,3 +234,29 @@ def test_the_lag_study_table_is_the_committed_sweep():
     table = markdown_table(rows)
     assert table.splitlines()[0] == "| variant | loss | 0 ms | 100 ms | 200 ms | 500 ms | 1000 ms |"
     assert table in (repo / "docs" / "lag-study.md").read_text()
+
+
+EXACT_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_length", "makespan",
+                 "mean_time_to_goal", "min_separation", "replans", "bookings_granted", "bookings_denied",
+                 "messages_delivered", "messages_dropped", "robot_contact", "obstacle_contact")
+
+
+@pytest.mark.slow
+def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path):
+    """docs/lag-commit.csv was made by one version of the code (its rows say which); re-running one of its rows
+    with today's code gives every metric exactly (lockstep runs are deterministic). When this fails the study is
+    stale: re-make it (`voronav sweep`, see docs/lag-study.md) rather than editing the expectation."""
+    from voronav.tools.sweep import run_point
+    from voronav.world.provenance import versions_of
+
+    repo = Path(__file__).resolve().parents[2]
+    rows = read_rows(repo / "docs" / "lag-commit.csv")
+    assert len(versions_of(rows)) == 1 and "unknown" not in versions_of(rows)  # one code version made it all
+    row = next(r for r in rows if r["beacon_delay_ms"] == 100 and r["loss"] == 0.1 and r["seed"] == 1)
+    point = expand_grid(envs=[row["env"]], agents=[], spacings=[], variants=[row["variant"]],
+                        delays=[row["beacon_delay_ms"]], losses=[row["loss"]], seeds=[row["seed"]])[0]
+    assert point.run_id == row["run_id"]
+    again = run_point(point, str(tmp_path), False, False)
+    assert again["run_digest"] == row["run_digest"]  # the same inputs
+    for col in EXACT_COLUMNS:
+        assert _parse(str(again[col])) == row[col], (col, again[col], row[col])
