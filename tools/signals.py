@@ -51,8 +51,12 @@ class StopSignal:
                 self._previous[sig] = signal.signal(sig, self._handler)
         return self
 
-    def restore(self) -> None:
-        """Put back the handlers :meth:`install` replaced."""
+    def restore(self, *, force: bool = False) -> None:
+        """Put back the handlers :meth:`install` replaced, unless a stop was asked for: the program is then
+        stopping, and the rest of a burst of signals must not kill it (with the default handlers back) while it
+        writes its summary and picture (``force``: put them back anyway)."""
+        if self.requested and not force:
+            return
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous.clear()
