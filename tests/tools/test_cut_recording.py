@@ -18,10 +18,12 @@ def test_a_copy_taken_mid_run_reads_back_to_within_the_flush_interval(tmp_path, 
     seen: dict = {}
 
     def progress(t, arrived, collided):
-        now = time.monotonic()
         if "t" not in seen and t >= 3.0:
-            seen.update(t=t, wall=now)
-        elif "t" in seen and "copied" not in seen and now - seen["wall"] >= 2.5:
+            seen.update(t=t, wall=time.monotonic())
+            # hold the run here until 2.5 s of wall time have passed (a fast machine would otherwise finish the
+            # whole run within them): the next tick is then past the 2 s flush interval and flushes
+            time.sleep(2.5)
+        elif "t" in seen and "copied" not in seen and time.monotonic() - seen["wall"] >= 2.5:
             shutil.copyfile(mcap, cut)
             seen["copied"] = t
 
