@@ -110,11 +110,7 @@ def swept(x0: float, y0: float, run, age: float, params: CommitParams, v_max: fl
     until = min(max(age, 0.0), horizon)
     if dt is not None and sample <= dt + _EPS and until <= sample + _EPS and pts.shape[0] > 1:
         return (pts[0] + min(until / sample, 1.0) * (pts[1] - pts[0]))[None, :], quantum + EXACT
-    k = int(math.floor(until / sample + _EPS))
-    used = pts[:k + 1]
-    frac = until / sample - k
-    if frac > _EPS and k + 1 < pts.shape[0]:
-        used = np.vstack([used, pts[k] + frac * (pts[k + 1] - pts[k])])
+    used = _prefix(pts, until / sample)
     gaps = np.hypot(*np.diff(used, axis=0).T) if used.shape[0] > 1 else np.zeros(1)
     buffer = params.tube + quantum + 0.5 * float(np.max(gaps))
     if age > horizon:
@@ -340,12 +336,7 @@ def _project(q: np.ndarray, pts: np.ndarray, s: np.ndarray) -> float:
 def _polyline_distance(q: np.ndarray, pts: np.ndarray, upto: float) -> float:
     """Distance from a point to the polyline through ``pts`` from its first point up to fractional index
     ``upto`` (a run's samples: index k is k samples after the beacon)."""
-    upto = min(max(upto, 0.0), pts.shape[0] - 1.0)
-    k = int(math.floor(upto + _EPS))
-    used = pts[:k + 1]
-    frac = upto - k
-    if frac > _EPS and k + 1 < pts.shape[0]:
-        used = np.vstack([used, pts[k] + frac * (pts[k + 1] - pts[k])])
+    used = _prefix(pts, upto)
     if used.shape[0] == 1:
         return float(math.hypot(q[0] - used[0, 0], q[1] - used[0, 1]))
     a, b = used[:-1], used[1:]
@@ -354,3 +345,13 @@ def _polyline_distance(q: np.ndarray, pts: np.ndarray, upto: float) -> float:
     u = np.clip(np.einsum("ij,ij->i", q[None, :] - a, e) / L2, 0.0, 1.0)
     d = a + u[:, None] * e - q[None, :]
     return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
+
+
+def _prefix(pts: np.ndarray, upto: float) -> np.ndarray:
+    """A run's points from its start up to fractional index ``upto`` (the last one interpolated)."""
+    upto = min(max(upto, 0.0), pts.shape[0] - 1.0)
+    k = int(math.floor(upto + _EPS))
+    frac = upto - k
+    if frac > _EPS and k + 1 < pts.shape[0]:
+        return np.vstack([pts[:k + 1], pts[k] + frac * (pts[k + 1] - pts[k])])
+    return pts[:k + 1]

@@ -523,9 +523,7 @@ class AgentCore:
         with the stretch of run it can be on kept for the cell (``_sweeps``)."""
         nb = self.neighbours.around(t, pose[:2])
         self._sweeps = None
-        if self.commitment is None:
-            return nb
-        if not len(nb):
+        if self.commitment is None or not len(nb):
             return nb
         sweeps, p = [], nb.p.copy()
         for j, rid in enumerate(nb.ids):
@@ -571,18 +569,18 @@ class AgentCore:
         nb = self.neighbours.around(t, pose[:2])
         if not len(nb):
             return None
-        rows = [(self.neighbours.beacons[int(rid)], float(r)) for rid, r in zip(nb.ids, nb.r)]
-        ids = nb.ids
+        beacons = [self.neighbours.beacons[int(rid)] for rid in nb.ids]
 
         def cell_at(tau: float, xy: np.ndarray) -> HalfPlanes:
-            pts, buf = np.empty((len(rows), 2)), np.empty(len(rows))
-            for j, (b, _) in enumerate(rows):
+            pts, buf = np.empty((len(beacons), 2)), np.empty(len(beacons))
+            for j, b in enumerate(beacons):
                 got = None
                 if b.run:
                     age = min(tau - b.t, run_horizon(b.run, cfg.commit))
                     got = predicted(b.x, b.y, b.run, age, cfg.commit, cfg.limits.v_max)
                 pts[j], buf[j] = got if got is not None else (np.array([b.x, b.y]), cfg.commit.tube)
-            return buffered_voronoi_cell(xy, cfg.robot_radius, pts, nb.r, buf, self_id=self.id, neighbour_ids=ids)
+            return buffered_voronoi_cell(xy, cfg.robot_radius, pts, nb.r, buf, self_id=self.id,
+                                         neighbour_ids=nb.ids)
         return cell_at
 
     def _commit(self, t: float, pose: np.ndarray, st: RobotState, v: float, w: float, cell: HalfPlanes | None,
