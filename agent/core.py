@@ -229,10 +229,10 @@ class AgentCore:
         """The goal field around every temporary obstacle now (corridors reserved the other way, neighbours
         yielded to, robots parked); see :meth:`Navigator.recompute`."""
         gate = self.gate
-        blocked = (gate.blocked_polygons() + gate.behind((pose[0], pose[1])) if gate else ()) + \
-            self.resolver.obstacles() + self.navigator.parked_obstacles()
-        return self.navigator.recompute(pose, t, blocked, self.tracker, wait=gate.wait(t) if gate else None,
-                                        corridor_blocked=gate is not None and gate.blocks_now())
+        lasting = (gate.blocked_polygons() if gate else ()) + self.navigator.parked_obstacles()
+        changing = (gate.behind((pose[0], pose[1])) if gate else ()) + self.resolver.obstacles()
+        return self.navigator.recompute(pose, t, lasting, self.tracker, wait=gate.wait(t) if gate else None,
+                                        corridor_blocked=gate is not None and gate.blocks_now(), then=changing)
 
     def _plan_from(self, pose: np.ndarray) -> None:
         if self.navigator.plan_from(pose, self.tracker):

@@ -3,7 +3,7 @@ a detour and waiting, robots parked at their goals, and congestion replanning (t
 
 The goal field is the cost-to-go of every lattice state (one backward Dijkstra from the goal). Temporary
 obstacles (corridors reserved the other way, neighbours yielded to, robots parked at their goals) give a field
-recomputed with those regions blocked; the unblocked ``base_field`` stays, for the stall detector and for a
+repaired around those regions (``Planner.repair``); the unblocked ``base_field`` stays, for the stall detector and for a
 robot that finds itself inside an obstacle.
 """
 
@@ -78,15 +78,16 @@ class Navigator:
         return dropped
 
     def recompute(self, pose: np.ndarray, t: float, blocked: tuple, tracker: PathTracker, *,
-                  wait: float | None = None, corridor_blocked: bool = False) -> bool:
-        """The goal field around the temporary obstacles ``blocked``; False (field unchanged) when the robot
-        waits instead.
+                  wait: float | None = None, corridor_blocked: bool = False, then: tuple = ()) -> bool:
+        """The goal field around the temporary obstacles ``blocked`` (what lasts) and ``then`` (what changes from
+        one replan to the next; see :meth:`Planner.cost_to_go`); False (field unchanged) when the robot waits
+        instead.
 
         Case 3 with a choice the paper leaves open: a robot denied a corridor (``wait``: s until the last denial
         lapses, None when there is none) takes the route around it only if that route costs no more than waiting
         for the corridor to free up (``wait_factor`` x the wait) plus the current route; otherwise, and when
         every route is blocked, it waits clear of the entry (``corridor_blocked``: a corridor blocks it now)."""
-        field_ = self.planner.cost_to_go(self.goal, blocked=blocked, tolerance=self.goal_tolerance)
+        field_ = self.planner.cost_to_go(self.goal, blocked=blocked, tolerance=self.goal_tolerance, then=then)
         s = self._state(pose)
         alt = float(field_.cost[s])
         here = float(self.field.cost[s]) if self.field.reachable(s) else math.inf

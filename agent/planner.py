@@ -3,8 +3,18 @@
 The paper plans with SBPL's AD*, which searches backward from the goal so that the robot's own motion keeps the
 search valid. We take that to its end: one backward Dijkstra from the goal over the reversed lattice gives the
 cost-to-go of every state, so "the n paths to the goal through each successor" of Algorithm 2 are lookups plus a
-descent along the Dijkstra tree. Temporary obstacles (a corridor reserved the other way, Case 3) are handled by
-recomputing with the blocked states' edges removed; results are cached per (goal, blocked set).
+descent along the Dijkstra tree. Temporary obstacles (a corridor reserved the other way, Case 3; a neighbour
+yielded to; a robot parked at its goal) are handled by *repairing* the unblocked field (:meth:`Planner.repair`),
+the decremental half of the incremental search the paper's AD* does:
+
+* Removing edges never lowers a cost-to-go, so a state whose best path (its descent along the Dijkstra tree)
+  touches no blocked state keeps its cost and its next state exactly.
+* The others are the blocked states' subtrees in that tree. Only they are searched again: a Dijkstra over them
+  alone, seeded from the unaffected states they have edges to (at those states' exact costs).
+
+A denied corridor shadows 2-16 % of env1's states, so the repair searches that much rather than every state.
+The repaired field is a function of the unblocked field and the blocked set alone (never of which fields happen
+to be cached), so runs stay deterministic. Results are cached per (goal, blocked set).
 """
 
 from __future__ import annotations
@@ -16,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
 from voronav.agent.lattice import Lattice
 from voronav.agent.primitives import NUM_HEADINGS
@@ -81,6 +91,30 @@ SHARED_FIELDS = FieldCache(max_bytes=_shared_budget())  # the robots of one proc
 
 
 @dataclass(frozen=True)
+class _Tree:
+    """A field's Dijkstra tree as child lists; ``owner`` is the field's cost array (a cache key by id is checked
+    against it)."""
+
+    owner: np.ndarray
+    indptr: np.ndarray
+    children: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.indptr.nbytes + self.children.nbytes)
+
+
+def _rows(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The entry indices of CSR ``rows`` (concatenated, in order) and, for each, its position in ``rows``."""
+    starts = indptr[rows].astype(np.int64)
+    counts = indptr[rows + 1].astype(np.int64) - starts
+    total = int(counts.sum())
+    owner = np.repeat(np.arange(rows.size), counts)
+    first = np.cumsum(counts) - counts
+    return np.arange(total, dtype=np.int64) + (starts - first)[owner], owner
+
+
+@dataclass(frozen=True)
 class Path:
     """A dense timed path: poses (x, y, θ), arc length s (m) and time t (s) at each sample, plus lattice states."""
 
@@ -114,25 +148,124 @@ class Planner:
         self._pieces = self._build_pieces()
 
     # ---------------------------------------------------------------- cost-to-go
-    def cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None
-                   ) -> CostToGo:
-        """Backward Dijkstra from the goal's lattice states; ``blocked`` is a tuple of shapely geometries whose
-        states are temporary obstacles (no edge enters or leaves them)."""
-        blocked_key = tuple(g.wkb for g in blocked)
-        key = (self.lattice.key or id(self.lattice), round(goal_xy[0], 6), round(goal_xy[1], 6), tolerance, blocked_key)
+    def cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None, *,
+                   then: tuple = ()) -> CostToGo:
+        """Cost-to-go to a goal around temporary obstacles: ``blocked`` and ``then`` are tuples of shapely
+        geometries whose states no edge enters or leaves.
+
+        The unblocked field is a backward Dijkstra from the goal's lattice states. ``blocked`` is repaired into
+        it; ``then`` into that field in turn. The caller puts what lasts (corridors reserved the other way,
+        robots parked) in ``blocked`` and what changes every replan (a yield's disks, the stretch behind the
+        robot) in ``then``: the first stage is cached and shared by every replan while it lasts, and each
+        replan repairs only the shadow of what changed."""
+        lat = self.lattice
+        blocked_key = tuple(g.wkb for g in blocked) + ((None,) + tuple(g.wkb for g in then) if then else ())
+        key = (lat.key or id(lat), round(goal_xy[0], 6), round(goal_xy[1], 6), tolerance, blocked_key)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        lat = self.lattice
-        goals = lat.goal_states(goal_xy[0], goal_xy[1], tolerance)
-        if goals.size == 0:
-            raise PlanningError(f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not on a free lattice point")
-        graph = lat.reverse_graph if not blocked else self._masked_reverse(blocked)
-        dist, pred, _ = dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
-        ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32),
-                       pred.astype(np.int32), blocked_key)
+        if then:
+            parent = self.cost_to_go(goal_xy, blocked, tolerance)
+            ctg = self.repair(parent, self.blocked_states(blocked + then), blocked_key)
+        elif blocked:
+            ctg = self.repair(self.cost_to_go(goal_xy, tolerance=tolerance), self.blocked_states(blocked), blocked_key)
+        else:
+            goals = lat.goal_states(goal_xy[0], goal_xy[1], tolerance)
+            if goals.size == 0:
+                raise PlanningError(f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not on a free lattice point")
+            dist, pred, _ = dijkstra(lat.reverse_graph, directed=True, indices=goals, min_only=True,
+                                     return_predecessors=True)
+            ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32),
+                           pred.astype(np.int32), blocked_key)
         self._cache.put(key, ctg)
         return ctg
+
+    def fresh_cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None
+                         ) -> CostToGo:
+        """The same field by a full backward Dijkstra over the lattice with the blocked states' edges removed, not
+        cached: what :meth:`repair` must equal (tests, ``voronav bench planner``)."""
+        goals = self.lattice.goal_states(goal_xy[0], goal_xy[1], tolerance)
+        graph = self._masked_reverse(blocked) if blocked else self.lattice.reverse_graph
+        dist, pred, _ = dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
+        return CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32),
+                        pred.astype(np.int32), tuple(g.wkb for g in blocked))
+
+    # ---------------------------------------------------------------- repair
+    _OFFSET = 1.0  # added to the seeds' costs so that no seed edge weighs 0 (a goal state's cost)
+
+    def repair(self, base: CostToGo, mask: np.ndarray, blocked_key: tuple = ()) -> CostToGo:
+        """``base`` with the states of ``mask`` blocked (no edge enters or leaves them), searching only the states
+        whose best path in ``base`` touches a blocked state (see the module docstring). ``mask`` includes what
+        ``base`` itself was blocked around (its goal states are sources whether blocked or not)."""
+        lat = self.lattice
+        n = lat.n_states
+        cost0, next0 = base.cost, base.next_state
+        seeds = np.flatnonzero(mask & np.isfinite(cost0))
+        cost, nxt = cost0.copy(), next0.copy()
+        if seeds.size:
+            indptr, children = self._tree(base)
+            # the seeds' subtrees: a breadth-first walk from a virtual root (row n) whose children are the seeds
+            walk = csr_matrix((np.ones(children.size + seeds.size, np.int8),
+                               np.concatenate([children, seeds.astype(np.int32)]),
+                               np.concatenate([indptr, [indptr[-1] + seeds.size]])), shape=(n + 1, n + 1))
+            affected = breadth_first_order(walk, n, directed=True, return_predecessors=False)[1:]
+            cost[affected] = np.inf
+            nxt[affected] = -9999
+            cost[base.goal_states] = 0.0  # a blocked goal state is still a source, as in a fresh search
+            redo = affected[~mask[affected]]
+            if redo.size:
+                self._search(redo, cost, nxt, np.isfinite(cost) & ~mask)
+        return CostToGo(base.goal, base.goal_states, cost, nxt, blocked_key)
+
+    def _search(self, redo: np.ndarray, cost: np.ndarray, nxt: np.ndarray, known: np.ndarray) -> None:
+        """Dijkstra over the states ``redo`` (cost inf in ``cost`` now), seeded from the ``known`` states they have
+        edges to; writes their costs and next states into ``cost`` and ``nxt``."""
+        lat = self.lattice
+        n = lat.n_states
+        fwd_ptr = np.asarray(lat.fwd_indptr)
+        succ = np.asarray(lat.fwd_indices)[_rows(fwd_ptr, redo)[0]]
+        seed_mark = np.zeros(n, bool)
+        seed_mark[succ[known[succ]]] = True
+        border = np.flatnonzero(seed_mark)  # known states a redone state has an edge to
+        nodes = np.concatenate([redo, border])
+        local = np.full(n, -1, np.int32)
+        local[redo] = np.arange(redo.size, dtype=np.int32)  # only redone states are a search's targets
+        # rows = every node (target of a forward edge), columns = the redone states that have an edge into it
+        edges, row = _rows(np.asarray(lat.rev_indptr), nodes)
+        src = local[np.asarray(lat.rev_indices)[edges]]
+        keep = src >= 0
+        m = nodes.size
+        counts = np.bincount(row[keep], minlength=m)
+        indptr = np.zeros(m + 2, np.int64)
+        np.cumsum(counts, out=indptr[1:m + 1])
+        indptr[m + 1] = indptr[m] + border.size
+        # row m: a virtual source with an edge to each border state at that state's cost (+ an offset, never 0)
+        graph = csr_matrix((np.concatenate([np.asarray(lat.rev_cost)[edges[keep]],
+                                            cost[border].astype(np.float64) + self._OFFSET]),
+                            np.concatenate([src[keep], np.arange(redo.size, m, dtype=np.int32)]),
+                            indptr), shape=(m + 1, m + 1))
+        dist, pred = dijkstra(graph, directed=True, indices=m, return_predecessors=True)
+        got = np.isfinite(dist[:redo.size])
+        cost[redo[got]] = (dist[:redo.size][got] - self._OFFSET).astype(np.float32)
+        nxt[redo[got]] = nodes[pred[:redo.size][got]].astype(np.int32)
+
+    def _tree(self, base: CostToGo) -> tuple[np.ndarray, np.ndarray]:
+        """The Dijkstra tree of ``base`` as child lists (CSR over parents, int32), cached beside the field."""
+        key = ("tree", id(base.cost))
+        hit = self._cache.get(key)
+        if hit is not None and hit.owner is base.cost:
+            return hit.indptr, hit.children
+        n = self.lattice.n_states
+        nxt = base.next_state
+        child = np.flatnonzero(nxt >= 0).astype(np.int32)
+        parent = nxt[child]
+        counts = np.bincount(parent, minlength=n)
+        indptr = np.zeros(n + 1, np.int32)
+        np.cumsum(counts, out=indptr[1:])
+        order = np.argsort(parent, kind="stable")
+        tree = _Tree(base.cost, indptr, child[order])
+        self._cache.put(key, tree)
+        return tree.indptr, tree.children
 
     def blocked_states(self, blocked: tuple) -> np.ndarray:
         """Bool mask over states whose lattice point lies inside any blocked geometry."""

@@ -91,11 +91,63 @@ def bench_planner(scenario_spec: str = "env1", *, resolution: float | None = Non
             ctg = planner.cost_to_go((agent.goal[0], agent.goal[1]), tolerance=scenario.goal_tolerance)
             ara_ok &= bool(abs(result.cost - ctg.cost[s]) <= 1e-6)
         out.update(ara_s=_median(ara_t), ara_matches_cost_to_go=ara_ok)
+        out.update(_bench_denials(scenario, lat, runs, say))
         out["peak_rss_mb"] = round(_peak_rss_mb(), 1)
         del lat
     return out
 
 
+def _bench_denials(scenario, lat, runs: int, say) -> dict:
+    """Case 3: the goal field around a denied corridor, by a fresh Dijkstra over the masked lattice (the code
+    before the repair) and by the repair of the unblocked field, for each corridor and ``runs`` goals; medians
+    of each and of the per-case ratio, and the share of states the repair searched. Then a replan while the
+    denial lasts (a yield's disk at the robot's start added): fresh against the repair of the cached denial
+    field."""
+    from voronav.world.corridors import scenario_corridors
+
+    corridors = scenario_corridors(scenario)
+    if not corridors:
+        return {}
+    from shapely.geometry import Point
+
+    fresh_t, repair_t, ratios, shares = [], [], [], []
+    replan_fresh_t, replan_t, replan_ratios = [], [], []
+    agents = list(scenario.agents)
+    for r in range(runs):
+        agent = agents[r % len(agents)]
+        goal = (agent.goal[0], agent.goal[1])
+        planner = Planner(lat, cache_size=4 + 2 * len(corridors))
+        base = planner.cost_to_go(goal, tolerance=scenario.goal_tolerance)  # a robot has it from the start ...
+        planner._tree(base)  # ... and its Dijkstra tree from its first repair on
+        for c in corridors:
+            say(f"denial field: goal {r + 1}, corridor {c.id}")
+            blocked = (c.body,)
+            t0 = time.perf_counter()
+            fresh = planner.fresh_cost_to_go(goal, blocked, tolerance=scenario.goal_tolerance)
+            fresh_t.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            planner.cost_to_go(goal, blocked, tolerance=scenario.goal_tolerance)
+            repair_t.append(time.perf_counter() - t0)
+            ratios.append(fresh_t[-1] / repair_t[-1])
+            # a replan while the denial lasts: a yield's disk beside the robot, on top of the cached denial field
+            disk = (Point(agent.start[0], agent.start[1]).buffer(0.6),)
+            t0 = time.perf_counter()
+            planner.fresh_cost_to_go(goal, blocked + disk, tolerance=scenario.goal_tolerance)
+            replan_fresh_t.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            planner.cost_to_go(goal, blocked, tolerance=scenario.goal_tolerance, then=disk)
+            replan_t.append(time.perf_counter() - t0)
+            replan_ratios.append(replan_fresh_t[-1] / replan_t[-1])
+            changed = np.isfinite(base.cost) & (fresh.cost != base.cost)
+            shares.append(float(np.count_nonzero(changed)) / max(1, int(np.count_nonzero(np.isfinite(base.cost)))))
+    return {"denial_cases": len(ratios), "denial_fresh_s": _median(fresh_t), "denial_repair_s": _median(repair_t),
+            "denial_ratio": _median(ratios),
+            "denial_ratio_min": float(min(ratios)), "denial_changed_share": _median(shares),
+            "replan_fresh_s": _median(replan_fresh_t), "replan_repair_s": _median(replan_t),
+            "replan_ratio": _median(replan_ratios), "replan_ratio_min": float(min(replan_ratios))}
+
+
+DENIAL_RATIO_TARGET = 10.0
 PLANNER_TARGETS = {"build_cached_s": 0.5, "cost_to_go_s": 0.5, "path_extract_s": 0.005, "successor_lookup_s": 50e-6}
 
 
@@ -120,6 +172,19 @@ def format_planner(result: dict) -> str:
                                           else "  SLOW (target < " + fmt_t(target).strip() + ")")
         lines.append(f"  {label:<22}{fmt_t(result[key])}{mark}")
     lines.append(f"  ARA* cost == cost-to-go: {result['ara_matches_cost_to_go']}")
+    if "denial_cases" in result:
+        ok = "ok" if result["denial_ratio"] >= DENIAL_RATIO_TARGET else "SLOW"
+        lines += [f"  Case 3 denial field, {result['denial_cases']} cases (goal x corridor):",
+                  f"    fresh Dijkstra      {fmt_t(result['denial_fresh_s'])}",
+                  f"    repair              {fmt_t(result['denial_repair_s'])}",
+                  f"    speed-up median     {result['denial_ratio']:8.1f} x  {ok} "
+                  f"(target >= {DENIAL_RATIO_TARGET:.0f} x); smallest {result['denial_ratio_min']:.1f} x",
+                  f"    states whose cost changed (median) {100 * result['denial_changed_share']:.1f} %",
+                  "  a replan during the denial (+ a yield's disk at the robot, the denial field cached):",
+                  f"    fresh Dijkstra      {fmt_t(result['replan_fresh_s'])}",
+                  f"    repair              {fmt_t(result['replan_repair_s'])}",
+                  f"    speed-up median     {result['replan_ratio']:8.1f} x; "
+                  f"smallest {result['replan_ratio_min']:.1f} x"]
     lines.append(f"  path length (median)  {result['path_length_m']:8.2f} m")
     lines.append(f"  peak RSS              {result['peak_rss_mb']:8.1f} MB")
     return "\n".join(lines)

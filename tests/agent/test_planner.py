@@ -95,3 +95,44 @@ def test_builtin_environments_are_calibrated_to_the_papers_path_lengths(env1_lat
             path = planner.extract_path(lat.nearest_state(*start), planner.cost_to_go(goal[:2], tolerance=0.3))
             lengths.append(path.length)
         assert 37.0 <= np.mean(lengths) <= 41.0, (env, spacing, n, np.mean(lengths))
+
+
+def _same_field(lattice, got, want, mask):
+    """``got`` is an optimal field of the graph ``want`` was computed on: same reachability, costs equal to
+    float32 rounding, and every next state an edge whose cost plus the next state's cost is the state's cost."""
+    fin = np.isfinite(want.cost)
+    np.testing.assert_array_equal(np.isfinite(got.cost), fin)
+    np.testing.assert_allclose(got.cost[fin], want.cost[fin], rtol=1e-6, atol=1e-5)
+    s = np.flatnonzero(fin & (got.next_state >= 0))
+    nxt = got.next_state[s]
+    assert not mask[nxt].any() and not mask[s].any()
+    a, b = lattice.fwd_indptr[s], lattice.fwd_indptr[s + 1]
+    for si, ai, bi, ni in zip(s[::97], a[::97], b[::97], nxt[::97]):
+        edge = np.flatnonzero(lattice.fwd_indices[ai:bi] == ni)
+        assert edge.size, f"state {si}: next state {ni} is not a successor"
+        step = lattice.fwd_cost[ai:bi][edge].min()
+        assert got.cost[si] == pytest.approx(step + got.cost[ni], rel=1e-6, abs=1e-5)
+    # only goal states (and unreachable ones) have no next state
+    assert set(np.flatnonzero(fin & (got.next_state < 0))) <= set(want.goal_states.tolist())
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_repaired_field_equals_a_fresh_dijkstra(env1_lattice, seed):
+    """A field repaired around blocked corridors and disks (what Case 3 denials, yields and parked robots block)
+    is exactly the optimal field of the lattice with those states removed, for random goals and blocked sets."""
+    from shapely.geometry import Point
+
+    rng = np.random.default_rng(seed)
+    corridors = detect_corridors(builtin_map("env1"), R)
+    planner = Planner(env1_lattice)
+    free = np.flatnonzero(env1_lattice.valid)
+    goal = tuple(env1_lattice.state_pose(rng.choice(free))[:2])
+    lasting = tuple(corridors[i].polygon for i in rng.choice(len(corridors), rng.integers(1, 3), replace=False))
+    changing = tuple(Point(xy).buffer(rng.uniform(0.2, 0.8))
+                     for xy in env1_lattice.state_pose(rng.choice(free, rng.integers(1, 4)))[:, :2])
+    for blocked, then in ((lasting, ()), (lasting, changing), ((), changing)):
+        repaired = planner.cost_to_go(goal, blocked=blocked, then=then)
+        fresh = planner.fresh_cost_to_go(goal, blocked=blocked + then)
+        _same_field(env1_lattice, repaired, fresh, planner.blocked_states(blocked + then))
+    # the two stages are cached apart from a one-stage field of the same obstacles
+    assert planner.cost_to_go(goal, blocked=lasting + changing) is not planner.cost_to_go(goal, lasting, then=changing)
