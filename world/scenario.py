@@ -484,7 +484,23 @@ class _MapInfo:
     grid_shape: tuple[int, int] | None = None  # (height, width) of a MovingAI map
 
 
-def _parse_map(raw: Any, *, name: str, source: str, base_dir: Path | None) -> _MapInfo:
+def _fleet_size(agents: Any) -> dict[str, Any]:
+    """The generator's count and spacing, when they are numbers (a built-in map may size itself to them; bad
+    values are named by the agents table's own checks)."""
+    if not isinstance(agents, Mapping) or "generator" not in agents:
+        return {}
+    env = environments
+    out: dict[str, Any] = {}
+    count, spacing = agents.get("count", env.DEFAULT_AGENTS), agents.get("spacing", env.DEFAULT_SPACING)
+    if isinstance(count, int) and not isinstance(count, bool):
+        out["agents"] = count
+    if isinstance(spacing, (int, float)) and not isinstance(spacing, bool):
+        out["spacing"] = float(spacing)
+    return out
+
+
+def _parse_map(raw: Any, *, name: str, source: str, base_dir: Path | None,
+               fleet: Mapping[str, Any] | None = None) -> _MapInfo:
     table = _table(raw, "map", source)
     _check_keys(table, _MAP_KEYS, "map", source)
     mode = _exactly_one(table, _MAP_MODE_KEYS, "map", source)
@@ -495,7 +511,12 @@ def _parse_map(raw: Any, *, name: str, source: str, base_dir: Path | None) -> _M
         if builtin not in known:
             raise ScenarioError(f"unknown built-in map {builtin!r}{_suggest(builtin, known)}; known: "
                                 f"{', '.join(known)}", source=source, key="map.builtin")
-        return _MapInfo(world=env.builtin_map(builtin), builtin=builtin)
+        sized = builtin in getattr(env, "SIZED_BUILTINS", ())
+        try:
+            world = env.builtin_map(builtin, **(fleet or {})) if sized else env.builtin_map(builtin)
+        except ScenarioError as exc:
+            raise ScenarioError(str(exc).removeprefix(f"[{exc.key}] "), source=source, key=exc.key) from None
+        return _MapInfo(world=world, builtin=builtin)
     if mode == "bounds":
         bounds_raw = table["bounds"]
         if not _is_list(bounds_raw) or len(bounds_raw) != 4:
@@ -693,7 +714,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str, base_dir: Path |
         reservation=_build_spec(ChannelSpec, channel_raw.get("reservation", {}), "channel.reservation",
                                 source),
     )
-    info = _parse_map(data["map"], name=name, source=source, base_dir=base_dir)
+    info = _parse_map(data["map"], name=name, source=source, base_dir=base_dir, fleet=_fleet_size(data["agents"]))
     agent_specs, key_of = _parse_agents(data["agents"], info, source=source, base_dir=base_dir)
     _check_agents(info.world, robot.radius, agent_specs, source=source, key_of=key_of)
     return Scenario(name=name, source=source, world=info.world, robot=robot, planner=planner, channel=channel,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from voronav.world import environments as env
@@ -103,3 +104,32 @@ def test_rows_agents_per_row_parameter() -> None:
     assert top_rows == [41.0, 39.0]
     with pytest.raises(ScenarioError):
         env.rows_agents(wm, 8, 2.0, per_row=0)
+
+
+@pytest.mark.parametrize("count, scale", [(300, 1), (500, 2), (1000, 3)])
+def test_warehouse_grows_to_fit_the_fleet(count, scale) -> None:
+    """`voronav run warehouse --agents N` fits N up to 1000: the map widens by whole warehouses until each
+    group's rows stop short of the shelving; starts are free and apart, goals across the shelving."""
+    sc = load_scenario("warehouse", agents=count, spacing=2.0)
+    assert len(sc.agents) == count
+    xmin, ymin, xmax, ymax = sc.world.bounds
+    assert (xmax - xmin, ymax - ymin) == (env.WAREHOUSE_WIDTH * scale, env.WAREHOUSE_HEIGHT)
+    assert len(sc.world.obstacles) == env.WAREHOUSE_PASSAGES * scale + 1  # the band, cut by every passage
+    mid, r = env.WAREHOUSE_HEIGHT / 2, sc.robot.radius
+    shelf_gap = min(abs(a.start[1] - mid) for a in sc.agents) - 3.0
+    assert shelf_gap >= env.WAREHOUSE_ROW_CLEARANCE  # no row against the shelving
+    starts = np.array([a.start[:2] for a in sc.agents])
+    d = np.hypot(*(starts[:, None, :] - starts[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= 2 * r
+    for a in sc.agents:
+        assert (a.start[1] - mid) * (a.goal[1] - mid) < 0  # every trip crosses the shelving
+        if scale > 1:
+            assert a.goal[0] == a.start[0] and a.goal[1] == pytest.approx(2 * mid - a.start[1])
+    assert {a.goal[:2] for a in sc.agents} == {a.start[:2] for a in sc.agents}
+
+
+def test_a_fleet_too_big_for_any_warehouse_is_named() -> None:
+    with pytest.raises(ScenarioError, match=r"5000 agents in rows 2 m apart .* at most 10 x"):
+        load_scenario("warehouse", agents=5000, spacing=2.0)
+    assert env.warehouse_scale(200, 2.0) == 1 and env.warehouse_scale(200, 4.0) == 1
