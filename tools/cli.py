@@ -511,7 +511,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import zenoh
 
-    from voronav.world.bus import zenoh_config, zenoh_reason
+    from voronav.world.bus import check_endpoint, zenoh_config, zenoh_reason
 
     extra, how = None, "open: any client may join (give --auth FLEET.json to admit one run's processes only)"
     if args.auth:
@@ -522,13 +522,17 @@ def cmd_router(args: argparse.Namespace) -> int:
         auth = FleetAuth.from_file(args.auth)
         extra = auth.router_config(Path(tempfile.mkdtemp(prefix="voronav-router-")) / "users.txt")
         how = f"authenticated: run {auth.run} only, {len(auth.agents)} robots, each process to its role"
+    peers = [check_endpoint(e) for e in args.connect]
+    if peers:
+        extra = {**(extra or {}), "connect/endpoints": json.dumps(peers)}
     stop = _install_stop()
     try:
         session = zenoh.open(zenoh_config(mode="router", listen=args.listen, extra=extra))
     except zenoh.ZError as exc:  # zenoh says why (port taken, bad address)
         raise RunNotMadeError(f"cannot listen on {args.listen}: {zenoh_reason(exc)}") from None
     with session:
-        print(f"voronav router: listening on {args.listen}, {how} (Ctrl-C to stop)", flush=True)
+        joined = f", joining {', '.join(peers)}" if peers else ""
+        print(f"voronav router: listening on {args.listen}{joined}, {how} (Ctrl-C to stop)", flush=True)
         while not stop.wait(0.5):
             pass
     return 0
@@ -750,6 +754,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="a Zenoh router for runs spread over several machines")
     p.add_argument("--listen", default="tcp/0.0.0.0:7447", metavar="ENDPOINT",
                    help="where to listen (default tcp/0.0.0.0:7447)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another machine's router to join (repeatable): the routers relay to each other, so each "
+                   "machine's processes connect to their own")
     p.add_argument("--auth", metavar="FLEET.json", help="admit only this fleet file's run, each process to what "
                    "its role may do (`voronav auth new`)")
     p.set_defaults(func=cmd_router)

@@ -145,14 +145,15 @@ class Children:
         self._files = []
 
     def spawn(self, name: str, args: list[str], *, append: bool = False,
-              env: dict[str, str] | None = None) -> subprocess.Popen:
-        """Start ``voronav ARGS`` as child ``name``; ``env``: more environment (its credentials)."""
+              env: dict[str, str] | None = None, prefix: list[str] | None = None) -> subprocess.Popen:
+        """Start ``voronav ARGS`` as child ``name``; ``env``: more environment (its credentials); ``prefix``: a
+        command that execs the rest (``ip netns exec NS``: the child runs in that network namespace, same pid)."""
         out = open(self.logs / f"{name}.log", "ab" if append else "wb")
         self._files.append(out)
         # the user's working directory is inherited and every path the children get is absolute, so a run works
         # from any folder and with any install (nothing resolves against the package's location)
-        proc = subprocess.Popen([sys.executable, "-m", "voronav", *args], stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL,
+        proc = subprocess.Popen([*(prefix or []), sys.executable, "-m", "voronav", *args], stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 # PARENT_ENV: a child whose orchestrator dies stops within seconds, and it retries
                                 # connecting to the router (which exists) until its start timeout
                                 env={**child_env(), PARENT_ENV: str(os.getpid()), **(env or {})},
