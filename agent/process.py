@@ -72,6 +72,7 @@ class AgentShell:
         self.batches: dict[int, dict[tuple[int, int], list[Beacon]]] = {}  # tick -> cell -> my beacons
         self.cond = threading.Condition()
         self.cell_subs: dict[tuple[int, int], object] = {}
+        self.inline = info.delivery == "tick"  # my beacons ride in my ticks: no cell subscriptions
         self.missed_cells = 0
         self.stop = threading.Event()
         self.pub = session.declare_publisher(keys.step(self.robot), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -130,6 +131,8 @@ class AgentShell:
 
     # ------------------------------------------------------------------ subscriptions
     def _resubscribe(self, x: float, y: float) -> None:
+        if self.inline:
+            return
         want = cells_in_disk(x, y, self.subscribe_radius, self.cell_size)
         for c in sorted(set(self.cell_subs) - want):
             self.cell_subs.pop(c).undeclare()
@@ -158,6 +161,11 @@ class AgentShell:
         return None
 
     def _beacons_for(self, tick: Tick) -> list[Beacon]:
+        if self.inline:
+            if len(tick.delivered) != tick.beacons or tick.cells:
+                self.inbox.drop("tick whose beacons do not add up")
+                return []
+            return sorted(tick.delivered, key=lambda b: (b.robot, b.seq))  # the in-process runner's order
         needed = [tuple(c) for c in tick.cells]
         missing = [c for c in needed if c not in self.cell_subs]
         if missing:  # beacons from cells outside my subscriptions: this tick's are gone, subscribe for later

@@ -155,9 +155,12 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     def progress(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
+    bad = [d for d in args.delivery if d not in ("tick", "cells")]
+    if bad:
+        raise VoronavError(f"--delivery: {bad[0]!r} is not one of tick, cells")
     result = bench_runtime(args.agents, mode=args.mode, time_limit=args.time_limit,
                            workdir=Path(args.keep) if args.keep else None, memory_floor_mb=args.memory_floor,
-                           progress=progress)
+                           progress=progress, deliveries=args.delivery)
     print(format_runtime(result))
     if args.json:
         print(json.dumps(result))
@@ -353,7 +356,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise VoronavError(f"--run {run_id}: the --auth file is for run {auth.run!r}")
         run_id = auth.run
     opts = FleetOptions(mode=args.mode, mcap=mcap if args.output else None, connect=args.connect, run=run_id,
-                        auth=auth, open_bus=args.open_bus)
+                        auth=auth, open_bus=args.open_bus, delivery=args.delivery)
     with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
         sc = _ready(sc, bar)
         bar.starting("starting the processes")
@@ -388,7 +391,7 @@ def cmd_world(args: argparse.Namespace) -> int:
     _login(args, "world")
     stop = _install_stop()
     opts = WorldOptions(mode=args.mode, mcap=Path(args.mcap) if args.mcap else None,
-                        start_timeout=args.start_timeout, agent_timeout=args.agent_timeout)
+                        start_timeout=args.start_timeout, agent_timeout=args.agent_timeout, delivery=args.delivery)
     summary = run_world(sc, args.run, args.connect, opts, stop=stop, log=lambda m: print(m, flush=True))
     print(json.dumps(summary.to_dict()), flush=True)
     return EXIT_MADE if summary.ok else EXIT_INTERRUPTED if summary.interrupted else \
@@ -643,6 +646,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=MODE_CHOICES, default=RunMode.LOCKSTEP,
                    help="lockstep (default, deterministic) or paced by the wall clock")
     p.add_argument("--inprocess", action="store_true", help="step every core in this process instead")
+    p.add_argument("--delivery", choices=("tick", "cells"), default="tick",
+                   help="how beacons reach a robot process: in its tick (default: one message per robot and tick) "
+                   "or in the batches of the spatial cells it subscribes to around itself")
     p.add_argument("--connect", metavar="ENDPOINT", help="use this Zenoh router (tcp/HOST:PORT) instead of an "
                    "embedded one")
     p.add_argument("--run", help="run id (default: scenario-agents-time-random, or the --auth file's)")
@@ -676,6 +682,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent-timeout", type=_positive_float, default=AGENT_TIMEOUT,
                    help=f"lockstep: s to wait for a robot's answer before it counts as dead "
                         f"(default {AGENT_TIMEOUT:g})")
+    p.add_argument("--delivery", choices=("tick", "cells"), default="tick",
+                   help="how beacons reach a robot process: in its tick (default: one message per robot and tick) "
+                   "or in the batches of the spatial cells it subscribes to around itself")
     _bus_args(p)
     _channel_args(p)
     p.set_defaults(func=cmd_world)
@@ -804,6 +813,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=MODE_CHOICES, default=RunMode.LOCKSTEP, help="default lockstep")
     p.add_argument("--time-limit", type=_positive_float, metavar="S", help="sim s per run (default: the "
                    "scenario's)")
+    p.add_argument("--delivery", type=_csv_list(str, "--delivery"), default=["tick"], metavar="D,D",
+                   help="beacon deliveries to run each count with: tick, cells or both, side by side "
+                   "(default tick)")
     p.add_argument("--keep", metavar="DIR", help="write the recordings and logs here and keep them "
                    "(default: a temporary folder, kept only when a run fails)")
     p.add_argument("--memory-floor", type=float, default=1024.0, metavar="MB", help="interrupt a run when the "

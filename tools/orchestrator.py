@@ -117,6 +117,7 @@ class FleetOptions:
     # the fleet file's (the router must serve the same one); ``open_bus`` runs without (an open router)
     auth: FleetAuth | None = None
     open_bus: bool = False
+    delivery: str = "tick"  # how beacons reach the robots: in their ticks, or in cell batches (WorldOptions)
     extra_world_args: list[str] = field(default_factory=list)
 
 
@@ -311,7 +312,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         children.spawn("reservation", service_args, env=creds("service"))
         world_args = ["world", "--resolved", str(resolved), *common, "--mode", opts.mode, "--mcap", str(mcap),
                       "--start-timeout", str(opts.start_timeout), "--agent-timeout", str(opts.agent_timeout),
-                      *opts.extra_world_args]
+                      "--delivery", opts.delivery, *opts.extra_world_args]
         children.spawn("world", world_args, env=creds("world"))
         for a in sc.agents:
             if interrupted.is_set():

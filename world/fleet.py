@@ -135,10 +135,15 @@ class FleetSim:
         return RobotState(robot=int(robot), t=float(s.t), x=float(s.x[i]), y=float(s.y[i]),
                           theta=float(s.theta[i]), v=float(s.v[i]), omega=float(s.omega[i]))
 
-    def tick_for(self, robot: int, d: Deliveries) -> Tick:
-        """The Tick this robot gets for the deliveries ``d``: its state, its reservation replies, its cells."""
-        return Tick(robot, d.tick, d.t, self.robot_state(robot), d.cells.get(robot, []),
-                    len(d.beacons.get(robot, ())), d.replies.get(robot, []))
+    def tick_for(self, robot: int, d: Deliveries, *, inline: bool = False) -> Tick:
+        """The Tick this robot gets for the deliveries ``d``: its state, its reservation replies, and its beacons
+        (``inline``) or the cells whose batches hold them."""
+        mine = d.beacons.get(robot, [])
+        if inline:
+            return Tick(robot, d.tick, d.t, self.robot_state(robot), [], len(mine), d.replies.get(robot, []),
+                        list(mine))
+        return Tick(robot, d.tick, d.t, self.robot_state(robot), d.cells.get(robot, []), len(mine),
+                    d.replies.get(robot, []))
 
     def live_robots(self) -> list[int]:
         """Robots whose process is alive, in row order."""

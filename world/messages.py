@@ -18,8 +18,8 @@ import msgpack
 
 from voronav.world.errors import VoronavError
 
-PROTOCOL_VERSION = 4  # 2: optional fields (None), corridor states as messages, wait reports; 3: make-way asks;
-# 4: committed runs in beacons
+PROTOCOL_VERSION = 5  # 2: optional fields (None), corridor states as messages, wait reports; 3: make-way asks;
+# 4: committed runs in beacons; 5: a tick may carry its robot's beacons
 
 
 # ------------------------------------------------------------------------------------------- vocabularies
@@ -193,9 +193,11 @@ class ReservationReply:
 class Tick:
     """The world to one robot: advance to tick ``tick`` (sim time ``t``) from ground-truth ``state``.
 
-    ``cells`` lists the spatial cells whose beacon batches of this tick hold deliveries for this robot, and
-    ``beacons`` how many there are (the barrier a lockstep agent waits on: cross-subscriber order is not kept);
-    ``replies`` are the reservation replies the channel delivers to it at this tick.
+    The beacons the radio delivers to this robot at this tick come one of two ways (the run's
+    :attr:`RunInfo.delivery`): in ``delivered`` itself ("tick": one message per robot and tick), or in the
+    batches of the spatial cells listed in ``cells`` ("cells": the robot subscribes to the cells around it).
+    ``beacons`` is how many there are (the barrier a lockstep agent waits on: cross-subscriber order is not
+    kept); ``replies`` are the reservation replies the channel delivers to it at this tick.
     """
 
     TAG: ClassVar[str] = "tick"
@@ -206,6 +208,7 @@ class Tick:
     cells: list[list[int]]
     beacons: int
     replies: list[ReservationReply]
+    delivered: list[Beacon] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -350,6 +353,15 @@ def _require(d: Any, key: str, kinds: tuple[type, ...], what: str):
     return val
 
 
+DELIVERIES = ("tick", "cells")
+
+
+def _delivery(value: str, what: str) -> str:
+    if value not in DELIVERIES:
+        raise MessageError(f"{what}.delivery: {value!r} is not one of {', '.join(DELIVERIES)}")
+    return value
+
+
 @dataclass(frozen=True)
 class RunInfo:
     """What the world serves on ``<root>/world/scenario`` for every other process of the run: the resolved
@@ -362,11 +374,12 @@ class RunInfo:
     subscribe_radius: float
     telemetry: bool = True  # robots send their path, cell and congestion costs for the recording
     bvc_every: int = 5  # ticks between the cell polygons robots send (for drawing)
+    delivery: str = "tick"  # how beacons reach a robot: in its tick ("tick") or in cell batches ("cells")
 
     def to_json(self) -> str:
         return json.dumps({"run": self.run, "scenario": self.scenario, "mode": str(self.mode),
                            "cell_size": self.cell_size, "subscribe_radius": self.subscribe_radius,
-                           "telemetry": self.telemetry, "bvc_every": self.bvc_every})
+                           "telemetry": self.telemetry, "bvc_every": self.bvc_every, "delivery": self.delivery})
 
     @staticmethod
     def from_dict(d: Any) -> RunInfo:
@@ -379,7 +392,8 @@ class RunInfo:
                        mode=RunMode(mode), cell_size=float(_require(d, "cell_size", (int, float), what)),
                        subscribe_radius=float(_require(d, "subscribe_radius", (int, float), what)),
                        telemetry=bool(_require(d, "telemetry", (bool,), what)),
-                       bvc_every=int(_require(d, "bvc_every", (int,), what)))
+                       bvc_every=int(_require(d, "bvc_every", (int,), what)),
+                       delivery=_delivery(_require(d, "delivery", (str,), what), what))
 
 
 # keys of a summary that are not metrics (everything else a runner adds goes to ``extra``)
@@ -572,6 +586,8 @@ def check_in_run(msg, robots: frozenset[int] | set[int], *, sender: int | None =
         robot(msg.robot, "tick")
         for rep in msg.replies:
             robot(rep.robot, "tick: reservation reply")
+        for b in msg.delivered:
+            check_in_run(b, robots)
     elif isinstance(msg, RequestBatch):
         for req in msg.requests:
             check_in_run(req, robots)

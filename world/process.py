@@ -33,6 +33,7 @@ from voronav.world.defaults import AGENT_TIMEOUT, START_TIMEOUT
 from voronav.world.fleet import STALL_WINDOW, Deliveries, FleetSim
 from voronav.world.keys import KeyExprError, Keys, cell_size_for
 from voronav.world.messages import (
+    DELIVERIES,
     ERROR,
     EndReason,
     MessageError,
@@ -68,6 +69,9 @@ class WorldOptions:
     service_wait: float = 60.0
     stall_window: float = STALL_WINDOW
     telemetry: bool = True
+    # "tick": each robot's beacons ride in its tick (one message per robot and tick); "cells": in batches per
+    # spatial cell that robots subscribe to around themselves (1 + 1-4 messages per robot and tick)
+    delivery: str = "tick"
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -75,6 +79,8 @@ class WorldOptions:
             self.mode = RunMode(self.mode)
         except ValueError:
             raise ValueError(f"unknown mode {self.mode!r}; known: {', '.join(RunMode)}") from None
+        if self.delivery not in DELIVERIES:
+            raise ValueError(f"unknown delivery {self.delivery!r}; known: {', '.join(DELIVERIES)}")
 
 
 def subscribe_radius(sc: Scenario) -> float:
@@ -107,6 +113,9 @@ class WorldShell:
         self.live: set[int] = set()
         self.gone_at: dict[int, float] = {}  # robot -> when its liveliness token vanished (monotonic)
         self.slow_ticks = 0  # lockstep ticks on which the world warned that it was still waiting
+        self.puts = 0  # messages the world published to robots (ticks and, with cell delivery, cell batches) ...
+        self.put_bytes = 0  # ... and their bytes
+        self.robot_ticks = 0  # ticks sent to robots
         self.service_live = False
         self.service_failures = 0
         self.timing: list[tuple[float, float, float]] = []  # per tick: publish, wait for replies, step (s)
@@ -114,7 +123,7 @@ class WorldShell:
         self.info = RunInfo(run=keys.run, scenario=scenario_to_dict(scenario), mode=opts.mode,
                             cell_size=cell_size_for(scenario.robot.sensing_radius),
                             subscribe_radius=subscribe_radius(scenario), telemetry=opts.telemetry,
-                            bvc_every=scene_every(scenario.dt))
+                            bvc_every=scene_every(scenario.dt), delivery=opts.delivery)
         self._info_bytes = self.info.to_json()
         self._pubs: dict[str, zenoh.Publisher] = {}
         # every entity is undeclared when the shell closes, in reverse order (ExitStack)
@@ -173,6 +182,11 @@ class WorldShell:
             self.cond.notify_all()
 
     # ------------------------------------------------------------------ helpers
+    def _to_robots(self, key: str, data: bytes) -> None:
+        self._put(key, data)
+        self.puts += 1
+        self.put_bytes += len(data)
+
     def _put(self, key: str, data: bytes) -> None:
         pub = self._pubs.get(key)
         if pub is None:
@@ -298,10 +312,13 @@ class WorldShell:
             d = fleet.begin_tick()
             if d.requests:
                 fleet.service_replies(d.requests, self._service(d))
-            for (cx, cy), batch in d.batches.items():
-                self._put(self.keys.cell(cx, cy), encode(batch))
+            inline = self.opts.delivery == "tick"
+            if not inline:
+                for (cx, cy), batch in d.batches.items():
+                    self._to_robots(self.keys.cell(cx, cy), encode(batch))
             for rid in fleet.live_robots():
-                self._put(self.keys.tick(rid), encode(fleet.tick_for(rid, d)))
+                self._to_robots(self.keys.tick(rid), encode(fleet.tick_for(rid, d, inline=inline)))
+                self.robot_ticks += 1
             deadline = start + (d.tick + 1) * fleet.dt if realtime else None
             t1 = time.perf_counter()
             steps = self._collect(fleet, d.tick, deadline)
@@ -416,7 +433,8 @@ def run_world(scenario: Scenario, run: str, connect: str, opts: WorldOptions, *,
                 extra={"time_limit": scenario.time_limit, "malformed": shell.inbox.total,
                        "malformed_by_key": dict(shell.inbox.dropped), "service_failures": shell.service_failures,
                        "service_outages": shell.service_outages, "slow_ticks": shell.slow_ticks,
-                       "world_ready_after": live_at,
+                       "world_ready_after": live_at, "delivery": opts.delivery, "robot_ticks": shell.robot_ticks,
+                       "world_puts": shell.puts, "world_put_bytes": shell.put_bytes,
                        **shell.timing_summary()})
             summary = degrade(summary)
             if recorder is not None:

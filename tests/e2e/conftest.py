@@ -45,7 +45,8 @@ def alive(pid: int) -> bool:
 class Fleet:
     """A run whose processes the test starts itself, as a user on several machines would (``--connect``)."""
 
-    def __init__(self, tmp: Path, sc: Scenario, *, mode: str = "lockstep", start: bool = True) -> None:
+    def __init__(self, tmp: Path, sc: Scenario, *, mode: str = "lockstep", start: bool = True,
+                 delivery: str = "tick") -> None:
         self.sc = sc
         self.router, self.endpoint = open_router()
         self.run = f"e2e-{secrets.token_hex(3)}"
@@ -65,7 +66,8 @@ class Fleet:
         if start:
             self.children.spawn("reservation", ["reservation", *common])
             self.children.spawn("world", ["world", "--resolved", str(resolved), *common, "--mode", mode,
-                                          "--mcap", str(self.mcap), "--agent-timeout", "60"])
+                                          "--mcap", str(self.mcap), "--agent-timeout", "60",
+                                          "--delivery", delivery])
             for a in sc.agents:
                 self.children.spawn(f"agent-{a.id}", ["agent", "--id", str(a.id), *common])
 

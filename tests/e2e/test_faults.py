@@ -281,6 +281,9 @@ def test_the_service_killed_at_several_moments_is_restarted_from_its_journal(tmp
             # a moment with bookings in place: a few more journal records than at the last kill, seconds later
             if time.monotonic() < next_kill or len(read_records(journal)[0]) < (at_kill[-1] if at_kill else 0) + 4:
                 continue
+            service_log = logs / "reservation.log"
+            if not service_log.exists() or service_log.read_text().count("serving") < kills + 1:
+                continue  # the restarted service is not serving yet: kill the one that is, not one starting
             svc = [p for p in child_pids(proc.pid) if " reservation " in _cmdline(p) and alive(p)]
             if not svc:
                 continue
@@ -289,7 +292,7 @@ def test_the_service_killed_at_several_moments_is_restarted_from_its_journal(tmp
                 time.sleep(0.01)  # bounded: a killed process is reaped at once
             at_kill.append(len(read_records(logs / "reservation.journal")[0]))
             kills += 1
-            next_kill = time.monotonic() + 3.0
+            next_kill = time.monotonic() + 1.0
         out, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:

@@ -126,11 +126,17 @@ def test_processes_give_the_in_process_trajectories(env1_runs):
     assert ref.metrics.path_length == recompute_metrics(run).path_length
 
 
-def test_lossy_jittered_channel_processes_match_in_process(fleet_factory, room):
-    """The room scenario has 100 ms beacon delay, 50 ms jitter, 20 % loss and 100 ms reservation delay."""
-    fleet = fleet_factory(room)
+@pytest.mark.parametrize("delivery", ["tick", "cells"])
+def test_lossy_jittered_channel_processes_match_in_process(fleet_factory, room, delivery):
+    """The room scenario has 100 ms beacon delay, 50 ms jitter, 20 % loss and 100 ms reservation delay. The
+    beacons ride in each robot's tick (one message per robot-tick) or in cell batches: the same run either way,
+    and with ticks alone the world publishes one message per robot-tick."""
+    fleet = fleet_factory(room, delivery=delivery)
     res = fleet.wait(180)
     assert res["ok"] and res["end_reason"] == "all arrived"
+    assert res["delivery"] == delivery
+    per_robot_tick = res["world_puts"] / res["robot_ticks"]
+    assert per_robot_tick == 1.0 if delivery == "tick" else per_robot_tick > 1.0
     ref = run_inprocess(room)
     run = load_run(fleet.mcap)
     assert np.array_equal(ref.poses, run.poses)

@@ -33,6 +33,7 @@ STATE = RobotState(3, 1.5, 2.0, 3.0, 0.5, 0.8, 0.1)
 EXAMPLES = [
     BEACON, STATE, Command(3, 7, 1.5, 0.8, -0.2), REQ, REP,
     Tick(3, 15, 1.5, STATE, [[0, 1], [1, 1]], 4, [REP]),
+    Tick(3, 15, 1.5, STATE, [], 1, [REP], [BEACON]),
     StepReply(3, 15, 1.5, 0.8, 0.1, BEACON, [REQ], 31.5, 0.9, 4, 0, 5, 2, [[0.0, 1.0], [1.0, 2.0]],
               [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]], [1.0, 2.5]),
     CellBatch(15, 1.5, 0, 1, [BEACON], [[1, 4]]),
