@@ -194,7 +194,8 @@ def format_planner(result: dict) -> str:
 RUNTIME_COUNTS = (10, 30, 60, 200)
 ENV1_MAX_AGENTS = 60  # env1 holds up to 60 agents at 2 m spacing; more run in the warehouse
 RUNTIME_SPACING = 2.0
-RUNTIME_TARGETS = {"realtime_agents": 60, "complete_agents": 200, "rss_mb": 80.0}
+RUNTIME_TARGETS = {"realtime_agents": 60, "speed_agents": 200, "speed_wall_per_sim": 2.0, "live_s": 60.0,
+                   "complete_agents": 500, "pss_mb": 30.0}
 
 
 def runtime_scenario(count: int, *, time_limit: float | None = None):
@@ -287,7 +288,8 @@ class _MemoryGuard:
 
 def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode: str = "lockstep",
                   time_limit: float | None = None, workdir: Path | None = None, memory_floor_mb: float = 1024.0,
-                  progress=None, deliveries: tuple[str, ...] | list[str] = ("tick",)) -> dict:
+                  progress=None, deliveries: tuple[str, ...] | list[str] = ("tick",),
+                  hosts: tuple[str, ...] | list[str] = ("auto",)) -> dict:
     """Run the fleet (one process per robot) once per agent count and report speed, latency and memory.
 
     Counts up to 60 run env1, more the warehouse, rows 2 m apart. Each MCAP (and the children's logs, in
@@ -306,12 +308,15 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
     root.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     t_bench = time.perf_counter()
-    plan = [(n, dv) for n in counts for dv in deliveries]
-    for k, (n, delivery) in enumerate(plan):
+    from voronav.tools.orchestrator import uses_host
+
+    plan = [(n, dv, h) for n in counts for dv in deliveries for h in hosts]
+    for k, (n, delivery, host) in enumerate(plan):
         sc = runtime_scenario(n, time_limit=time_limit)
-        say(f"[{k + 1}/{len(plan)}] {n} agents on {sc.name} ({mode}, {delivery} delivery, time limit "
-            f"{sc.time_limit:g} s): starting {n + 2} processes")
-        mcap = root / f"runtime-{sc.name}-{n}-{delivery}.mcap"
+        forked = uses_host(host, n)
+        say(f"[{k + 1}/{len(plan)}] {n} agents on {sc.name} ({mode}, {delivery} delivery, "
+            f"{'forked' if forked else 'spawned'}, time limit {sc.time_limit:g} s): starting {n + 2} processes")
+        mcap = root / f"runtime-{sc.name}-{n}-{delivery}-{'fork' if forked else 'spawn'}.mcap"
         last = [time.perf_counter(), False]
 
         def on_progress(p, n=n, last=last) -> None:
@@ -319,7 +324,8 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
                 last[0], last[1] = time.perf_counter(), bool(p.done)
                 say(f"    {n} agents: sim {p.t:6.1f} s, arrived {p.arrived}/{p.agents}, collided {p.collided}")
 
-        opts = FleetOptions(mode=mode, mcap=mcap, start_timeout=max(300.0, 3.0 * n), delivery=delivery)
+        opts = FleetOptions(mode=mode, mcap=mcap, start_timeout=max(300.0, 3.0 * n), delivery=delivery,
+                            agent_host=host)
         t0 = time.perf_counter()
         cpu0 = _cpu_s()
         guard = _MemoryGuard(memory_floor_mb)
@@ -330,7 +336,7 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
         row = _runtime_row(n, sc, fr, time.perf_counter() - t0)
         cpu = [b - a for a, b in zip(cpu0, _cpu_s())]
         robot_ticks = fr.summary.get("robot_ticks")
-        row.update(delivery=delivery, cpu_router_s=cpu[0], cpu_children_s=cpu[1],
+        row.update(delivery=delivery, host="fork" if forked else "spawn", cpu_router_s=cpu[0], cpu_children_s=cpu[1],
                    cpu_ms_per_robot_tick=(1e3 * sum(cpu) / robot_ticks) if robot_ticks else None,
                    world_puts_per_robot_tick=(fr.summary.get("world_puts") / robot_ticks) if robot_ticks else None,
                    world_bytes_per_robot_tick=(fr.summary.get("world_put_bytes") / robot_ticks)
@@ -367,6 +373,16 @@ def runtime_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
     else:
         out.append((label, rt["steady_wall_per_sim"] <= 1.0,
                     f"steady wall/sim {rt['steady_wall_per_sim']:.2f} (total {rt['wall_per_sim']:.2f})"))
+    fast = by_n.get(t["speed_agents"])
+    label = (f"{t['speed_agents']} agents: <= {t['speed_wall_per_sim']:g} wall s per sim s steady, all live "
+             f"<= {t['live_s']:g} s")
+    if fast is None or fast.get("steady_wall_per_sim") is None:
+        out.append((label, None, "not measured"))
+    else:
+        live = fast.get("live_after_s")
+        met = fast["steady_wall_per_sim"] <= t["speed_wall_per_sim"] and live is not None and live <= t["live_s"]
+        out.append((label, met, f"steady wall/sim {fast['steady_wall_per_sim']:.2f}, live after "
+                                f"{'-' if live is None else format(live, '.1f')} s"))
     big = by_n.get(t["complete_agents"])
     label = f"{t['complete_agents']} agents complete a run"
     if big is None:
@@ -374,13 +390,13 @@ def runtime_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
     else:
         detail = big.get("end_reason") if big["ok"] else (big.get("error") or big.get("end_reason"))
         out.append((label, bool(big["ok"]), str(detail)))
-    maxes = [(r["rss_mb_max"], r["agents"]) for r in result["rows"] if r.get("rss_mb_max") is not None]
-    label = f"<= {t['rss_mb']:g} MB resident per agent process"
-    if not maxes:
+    meds = [(r["pss_mb_median"], r["agents"]) for r in result["rows"] if r.get("pss_mb_median") is not None]
+    label = f"median agent PSS <= {t['pss_mb']:g} MB"
+    if not meds:
         out.append((label, None, "not measured"))
     else:
-        worst, n = max(maxes)
-        out.append((label, worst <= t["rss_mb"], f"max RSS {worst:.1f} MB (at {n} agents)"))
+        worst, n = max(meds)
+        out.append((label, worst <= t["pss_mb"], f"largest median PSS {worst:.1f} MB (at {n} agents)"))
     return out
 
 
@@ -389,7 +405,7 @@ def format_runtime(result: dict) -> str:
     def f(v, spec: str = ".1f") -> str:
         return "-" if v is None else format(v, spec)
 
-    head = (f"{'agents':>6} {'env':<12} {'deliv':<5} {'sim s':>6} {'wall s':>7} {'w/sim':>6} {'steady':>6} "
+    head = (f"{'agents':>6} {'env':<12} {'deliv':<5} {'host':<5} {'sim s':>6} {'wall s':>7} {'w/sim':>6} {'steady':>6} "
             f"{'tick p50':>8} {'p99 ms':>7} {'live s':>6} {'RSS med/max':>12} {'PSS med/max':>12} {'CPU ms':>6} "
             f"{'msg':>4} {'success':>7} {'coll':>4} {'dead':>4}  end")
     lines = [f"runtime benchmark: one process per robot, {result.get('mode', 'lockstep')}, "
@@ -397,7 +413,8 @@ def format_runtime(result: dict) -> str:
     for r in result["rows"]:
         end = r.get("end_reason") if r.get("ok") else f"FAILED: {r.get('error') or r.get('end_reason')}"
         lines.append(
-            f"{r['agents']:>6} {r['env']:<12} {r.get('delivery', 'cells'):<5} {f(r.get('sim_s')):>6} "
+            f"{r['agents']:>6} {r['env']:<12} {r.get('delivery', 'cells'):<5} {r.get('host', 'spawn'):<5} "
+            f"{f(r.get('sim_s')):>6} "
             f"{f(r.get('wall_s')):>7} "
             f"{f(r.get('wall_per_sim'), '.2f'):>6} {f(r.get('steady_wall_per_sim'), '.2f'):>6} "
             f"{f(r.get('tick_p50_ms'), '.2f'):>8} {f(r.get('tick_p99_ms'), '.2f'):>7} "

@@ -158,9 +158,12 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     bad = [d for d in args.delivery if d not in ("tick", "cells")]
     if bad:
         raise VoronavError(f"--delivery: {bad[0]!r} is not one of tick, cells")
+    bad = [h for h in args.agent_host if h not in ("auto", "fork", "spawn")]
+    if bad:
+        raise VoronavError(f"--agent-host: {bad[0]!r} is not one of auto, fork, spawn")
     result = bench_runtime(args.agents, mode=args.mode, time_limit=args.time_limit,
                            workdir=Path(args.keep) if args.keep else None, memory_floor_mb=args.memory_floor,
-                           progress=progress, deliveries=args.delivery)
+                           progress=progress, deliveries=args.delivery, hosts=args.agent_host)
     print(format_runtime(result))
     if args.json:
         print(json.dumps(result))
@@ -356,7 +359,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise VoronavError(f"--run {run_id}: the --auth file is for run {auth.run!r}")
         run_id = auth.run
     opts = FleetOptions(mode=args.mode, mcap=mcap if args.output else None, connect=args.connect, run=run_id,
-                        auth=auth, open_bus=args.open_bus, delivery=args.delivery)
+                        auth=auth, open_bus=args.open_bus, delivery=args.delivery, agent_host=args.agent_host)
     with RunProgress(len(sc.agents), time_limit=sc.time_limit, disable=args.quiet) as bar:
         sc = _ready(sc, bar)
         bar.starting("starting the processes")
@@ -405,6 +408,39 @@ def cmd_agent(args: argparse.Namespace) -> int:
     stop = _install_stop()
     return run_agent(args.id, args.run, args.connect, timeout=args.timeout, stop=stop,
                      log=lambda m: print(m, flush=True))
+
+
+def cmd_agents(args: argparse.Namespace) -> int:
+    from voronav.agent.host import CREDENTIALS_ENV, serve_agents
+
+    if getattr(args, "auth", None):  # every robot's credentials from the fleet file, each robot keeps its own
+        from voronav.world.auth import FleetAuth, agent_role
+
+        auth = FleetAuth.from_file(args.auth)
+        if auth.run != args.run:
+            raise VoronavError(f"--auth {args.auth}: the file is for run {auth.run!r}, not {args.run!r}")
+        os.environ[CREDENTIALS_ENV] = json.dumps({str(i): list(auth.credentials(agent_role(i))) for i in args.ids})
+    agent_args = ["--run", args.run, "--connect", args.connect, "--timeout", str(args.timeout)]
+    return serve_agents(args.ids, agent_args, Path(args.logs), log=lambda m: print(m, flush=True))
+
+
+def _robot_ids(text: str) -> list[int]:
+    """``0-9,12`` -> [0, ..., 9, 12]: whole numbers >= 0 and ranges, each id once."""
+    out: list[int] = []
+    try:
+        for part in (p.strip() for p in text.split(",")):
+            if not part:
+                continue
+            lo, _, hi = part.partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if a < 0 or b < a:
+                raise ValueError
+            out.extend(range(a, b + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected robot ids like 0-9,12, got {text!r}") from None
+    if not out or len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"expected each robot id once, got {text!r}")
+    return out
 
 
 def cmd_reservation(args: argparse.Namespace) -> int:
@@ -646,6 +682,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=MODE_CHOICES, default=RunMode.LOCKSTEP,
                    help="lockstep (default, deterministic) or paced by the wall clock")
     p.add_argument("--inprocess", action="store_true", help="step every core in this process instead")
+    p.add_argument("--agent-host", choices=("auto", "fork", "spawn"), default="auto",
+                   help="robot processes forked from one that has loaded the code (fork: a third of the memory "
+                   "each, started in ms), or one interpreter each (spawn); auto forks fleets of more than 20")
     p.add_argument("--delivery", choices=("tick", "cells"), default="tick",
                    help="how beacons reach a robot process: in its tick (default: one message per robot and tick) "
                    "or in the batches of the spatial cells it subscribes to around itself")
@@ -695,6 +734,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"s to wait for the world (default {WORLD_WAIT:g})")
     _bus_args(p)
     p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser("agents", help="many robots' processes, forked from one that has loaded the code (less "
+                       "memory each, started in milliseconds)")
+    p.add_argument("--ids", type=_robot_ids, required=True, metavar="I,J,A-B", help="the robots' ids, e.g. 0-99")
+    p.add_argument("--logs", required=True, metavar="DIR", help="where each robot writes agent-<id>.log, and the "
+                   "host agents.pids.json and agents.exit.json")
+    p.add_argument("--timeout", type=_positive_float, default=WORLD_WAIT,
+                   help=f"s each robot waits for the world (default {WORLD_WAIT:g})")
+    _bus_args(p)
+    p.set_defaults(func=cmd_agents)
 
     p = sub.add_parser("reservation", help="the corridor reservation service of one run")
     p.add_argument("--timeout", type=_positive_float, default=WORLD_WAIT,
@@ -816,6 +865,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--delivery", type=_csv_list(str, "--delivery"), default=["tick"], metavar="D,D",
                    help="beacon deliveries to run each count with: tick, cells or both, side by side "
                    "(default tick)")
+    p.add_argument("--agent-host", type=_csv_list(str, "--agent-host"), default=["auto"], metavar="H,H",
+                   help="robot processes: fork, spawn, auto or several, side by side (default auto: fork above "
+                   "20 robots)")
     p.add_argument("--keep", metavar="DIR", help="write the recordings and logs here and keep them "
                    "(default: a temporary folder, kept only when a run fails)")
     p.add_argument("--memory-floor", type=float, default=1024.0, metavar="MB", help="interrupt a run when the "

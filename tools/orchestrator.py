@@ -24,6 +24,7 @@ from pathlib import Path
 
 import zenoh
 
+from voronav.agent.host import CREDENTIALS_ENV, read_exit_codes, read_pids
 from voronav.tools.signals import StopSignal
 from voronav.world.auth import AuthError, FleetAuth, agent_role
 from voronav.world.bus import BusError, open_session, zenoh_config, zenoh_reason
@@ -53,6 +54,17 @@ def process_memory_mb(pid: int) -> tuple[float, float] | None:
         if len(parts) >= 2 and parts[1].isdigit():
             vals[parts[0].rstrip(":")] = int(parts[1]) / 1024.0
     return vals.get("Rss", 0.0), vals.get("Pss", 0.0)
+
+
+FORK_ABOVE = 20  # "auto": fleets of more robots than this are forked from one host (agent/host.py)
+
+
+def uses_host(agent_host: str, n: int) -> bool:
+    """Whether a fleet of ``n`` robots is forked from one host (``agent_host`` "fork", or "auto" above
+    FORK_ABOVE) rather than spawned one interpreter each ("spawn")."""
+    if agent_host not in ("auto", "fork", "spawn"):
+        raise ValueError(f"unknown agent host {agent_host!r}; known: auto, fork, spawn")
+    return agent_host == "fork" or (agent_host == "auto" and n > FORK_ABOVE)
 
 
 def free_port() -> int:
@@ -118,6 +130,9 @@ class FleetOptions:
     auth: FleetAuth | None = None
     open_bus: bool = False
     delivery: str = "tick"  # how beacons reach the robots: in their ticks, or in cell batches (WorldOptions)
+    # the robots' processes: "spawn" one interpreter each, "fork" them from one host that has loaded the code
+    # (agent/host.py: a third of the memory each), "auto" forks fleets of more than FORK_ABOVE
+    agent_host: str = "auto"
     extra_world_args: list[str] = field(default_factory=list)
 
 
@@ -301,6 +316,8 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
             session.declare_subscriber(keys.progress, on_prog),
             session.liveliness().declare_subscriber(keys.alive_agents, on_alive)]
     children = Children(logs)
+    forked = uses_host(opts.agent_host, n)
+    host_pids: dict[int, int] = {}
     interrupted = StopSignal().install()  # its handler only sets a flag: a burst of signals cannot hang it
     t_spawn = time.monotonic()
     rss: dict[int, float] = {}
@@ -314,7 +331,12 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
                       "--start-timeout", str(opts.start_timeout), "--agent-timeout", str(opts.agent_timeout),
                       "--delivery", opts.delivery, *opts.extra_world_args]
         children.spawn("world", world_args, env=creds("world"))
-        for a in sc.agents:
+        if forked:
+            mine = {str(a.id): list(auth.credentials(agent_role(a.id))) for a in sc.agents} if auth else {}
+            children.spawn("agents", ["agents", "--ids", ",".join(str(a.id) for a in sc.agents), *common,
+                                      "--timeout", str(opts.start_timeout), "--logs", str(logs)],
+                           env={CREDENTIALS_ENV: json.dumps(mine)})
+        for a in ([] if forked else sc.agents):
             if interrupted.is_set():
                 break
             children.spawn(f"agent-{a.id}", ["agent", "--id", str(a.id), *common,
@@ -327,9 +349,12 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
                 next_sample = time.monotonic() + MEMORY_EVERY
                 turn = [sc.agents[(sample_at + i) % n] for i in range(min(n, MEMORY_PER_SAMPLE))]
                 sample_at += len(turn)
+                if forked and not host_pids:
+                    host_pids.update(read_pids(logs))
                 for a in turn:
                     proc = children.procs.get(f"agent-{a.id}")
-                    mem = process_memory_mb(proc.pid) if proc is not None else None
+                    pid = host_pids.get(a.id) if forked else (proc.pid if proc is not None else None)
+                    mem = process_memory_mb(pid) if pid is not None else None
                     if mem is not None:
                         rss[a.id] = max(rss.get(a.id, 0.0), mem[0])
                         pss[a.id] = max(pss.get(a.id, 0.0), mem[1])
@@ -361,6 +386,10 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         interrupted.restore()
     codes = {name: p.returncode for name, p in children.procs.items()}
     pids = {name: p.pid for name, p in children.procs.items()}
+    if forked:  # each robot's own exit code and pid, from its host
+        host_pids.update(read_pids(logs))
+        codes.update({f"agent-{r}": c for r, c in read_exit_codes(logs).items()})
+        pids.update({f"agent-{r}": p for r, p in host_pids.items()})
     summary = result[0] if result else _without_result(sc, run, opts, mcap, codes.get("world"), logs)
     if interrupted.is_set():
         summary = summary.replace(interrupted=True)

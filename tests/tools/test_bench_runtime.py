@@ -45,8 +45,11 @@ def test_format_runtime_shows_the_figures() -> None:
 def test_format_runtime_targets() -> None:
     text = format_runtime(_result())
     assert "MISS 60 agents lockstep at least as fast as real time: steady wall/sim 1.10 (total 1.25)" in text
-    assert "MISS 200 agents complete a run: aborted: memory" in text
-    assert "MISS <= 80 MB resident per agent process: max RSS 91.5 MB (at 60 agents)" in text
-    verdicts = runtime_verdicts({"rows": [_row(10, "env1")], "targets": dict(RUNTIME_TARGETS)})
-    assert [met for _, met, _ in verdicts] == [None, None, True]
+    assert "--  200 agents: <= 2 wall s per sim s steady, all live <= 60 s: not measured" in text
+    assert "MISS median agent PSS <= 30 MB: largest median PSS 40.1 MB (at 200 agents)" in text
+    verdicts = runtime_verdicts({"rows": [_row(10, "env1", pss_mb_median=25.0)], "targets": dict(RUNTIME_TARGETS)})
+    assert [met for _, met, _ in verdicts] == [None, None, None, True]
+    fast = runtime_verdicts({"rows": [_row(200, "warehouse", steady_wall_per_sim=1.8, live_after_s=70.0),
+                                      _row(500, "warehouse-x2")], "targets": dict(RUNTIME_TARGETS)})
+    assert [met for _, met, _ in fast][1:3] == [False, True]  # too slow to come up; 500 completed
     assert "--  60 agents" in format_runtime({"rows": [_row(10, "env1")], "mode": "lockstep"})
