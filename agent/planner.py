@@ -145,6 +145,9 @@ class Planner:
         """``cache``: a shared FieldCache (e.g. :data:`SHARED_FIELDS`); else a private one of ``cache_size``."""
         self.lattice = lattice
         self._cache = cache if cache is not None else FieldCache(max_items=cache_size)
+        # the unblocked fields this planner made (a robot's one goal): kept whatever the shared cache evicts,
+        # since every repair starts from one and recomputing it costs a full Dijkstra
+        self._bases: dict[tuple, CostToGo] = {}
         self._pieces = self._build_pieces()
 
     # ---------------------------------------------------------------- cost-to-go
@@ -161,7 +164,7 @@ class Planner:
         lat = self.lattice
         blocked_key = tuple(g.wkb for g in blocked) + ((None,) + tuple(g.wkb for g in then) if then else ())
         key = (lat.key or id(lat), round(goal_xy[0], 6), round(goal_xy[1], 6), tolerance, blocked_key)
-        hit = self._cache.get(key)
+        hit = self._cache.get(key) or self._bases.get(key)
         if hit is not None:
             return hit
         if then:
@@ -177,6 +180,7 @@ class Planner:
                                      return_predecessors=True)
             ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32),
                            pred.astype(np.int32), blocked_key)
+            self._bases[key] = ctg
         self._cache.put(key, ctg)
         return ctg
 

@@ -113,6 +113,9 @@ def child_env() -> dict[str, str]:
         env.setdefault(var, "1")
     env.setdefault("MALLOC_MMAP_THRESHOLD_", "131072")
     env.setdefault("MALLOC_ARENA_MAX", "2")
+    # a robot process keeps at most this many MB of goal fields around blocked regions (its own unblocked field
+    # is kept regardless): hundreds of processes must not each grow to the in-process runner's 512 MB
+    env.setdefault("VORONAV_FIELD_CACHE_MB", "48")
     return env
 
 

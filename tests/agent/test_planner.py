@@ -134,5 +134,10 @@ def test_repaired_field_equals_a_fresh_dijkstra(env1_lattice, seed):
         repaired = planner.cost_to_go(goal, blocked=blocked, then=then)
         fresh = planner.fresh_cost_to_go(goal, blocked=blocked + then)
         _same_field(env1_lattice, repaired, fresh, planner.blocked_states(blocked + then))
+    # the unblocked field outlives the shared cache's evictions (every repair starts from it)
+    base = planner.cost_to_go(goal)
+    for _ in range(20):
+        planner._cache.put(("filler", _), base)
+    assert planner.cost_to_go(goal) is base
     # the two stages are cached apart from a one-stage field of the same obstacles
     assert planner.cost_to_go(goal, blocked=lasting + changing) is not planner.cost_to_go(goal, lasting, then=changing)
