@@ -8,8 +8,9 @@ those imports (and ``gc.freeze()``, so the collector does not dirty the shared p
 of its own and shares the rest copy-on-write with its siblings. It also starts in milliseconds: no interpreter
 start and no imports, so hundreds of robots come up in seconds and connect with the usual back-off.
 
-The host forks every robot before it starts any thread (forking a threaded process is unsafe), writes
-``<logs>/agents.pids.json`` ({robot: pid}) for the orchestrator, then waits for them and writes
+The host forks every robot before it starts any thread (forking a threaded process is unsafe), a few at a time
+(:func:`starting_at_once`: the next when one says it is in the run), writes ``<logs>/agents.pids.json``
+({robot: pid}) for the orchestrator, then waits for them and writes
 ``<logs>/agents.exit.json`` ({robot: exit code}). Each robot writes its own ``<logs>/agent-<id>.log``, watches the
 host as its parent (a robot whose host dies stops within seconds), and takes its own credentials from
 :data:`CREDENTIALS_ENV` (the host's environment holds every robot's; a robot's keeps only its own). SIGTERM or
@@ -21,6 +22,7 @@ from __future__ import annotations
 import gc
 import json
 import os
+import select
 import signal
 import sys
 import time
@@ -30,8 +32,26 @@ from voronav.world.auth import PASSWORD_ENV, USER_ENV
 from voronav.world.defaults import PARENT_ENV
 
 CREDENTIALS_ENV = "VORONAV_AGENT_CREDENTIALS"  # JSON {robot id: [user, password]} for the host's robots
+READY_ENV = "VORONAV_READY_FD"  # a forked robot writes its id here once it is in the run (agent/process.py)
 GRACE = 10.0  # s the robots get after the host is told to stop before they are killed
-FORK_PAUSE = 0.005  # s between forks: a few hundred robots come up within seconds without a connection storm
+
+
+def starting_at_once() -> int:
+    """Robots setting up at the same time: each spends seconds of CPU on its lattice, corridors and goal field,
+    and 500 of them at once starve the router (their sessions' leases lapse and they drop out of the run)."""
+    return max(2, os.cpu_count() or 2)
+
+
+def notify_ready(robot: int) -> None:
+    """Tell the host (if this robot was forked by one) that this robot is in the run: it may start the next."""
+    fd = os.environ.pop(READY_ENV, None)
+    if fd is None:
+        return
+    try:
+        os.write(int(fd), f"{int(robot)}\n".encode())
+        os.close(int(fd))
+    except (OSError, ValueError):
+        pass
 
 
 def _preload() -> None:
@@ -41,10 +61,13 @@ def _preload() -> None:
     import voronav.tools.cli  # noqa: F401
 
 
-def _child(robot: int, agent_args: list[str], logs: Path, creds: dict[str, list[str]], host: int) -> None:
+def _child(robot: int, agent_args: list[str], logs: Path, creds: dict[str, list[str]], host: int,
+           ready: tuple[int, int]) -> None:
     """In the forked process: become robot ``robot`` (never returns)."""
     code = 1
     try:
+        os.close(ready[0])
+        os.environ[READY_ENV] = str(ready[1])
         fd = os.open(logs / f"agent-{robot}.log", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.dup2(fd, 1)
         os.dup2(fd, 2)
@@ -87,12 +110,39 @@ def serve_agents(robots: list[int], agent_args: list[str], logs: Path, *, log=pr
     gc.freeze()  # what the children share stays shared: the collector no longer writes to these objects
     host = os.getpid()
     pids: dict[int, int] = {}
-    for robot in robots:
-        pid = os.fork()
-        if pid == 0:
-            _child(robot, agent_args, logs, creds, host)
-        pids[robot] = pid
-        time.sleep(FORK_PAUSE)
+    codes: dict[int, int] = {}
+    ready = os.pipe()
+    os.set_blocking(ready[0], False)
+    pending, setting_up, buf = list(robots), set(), b""
+    limit = starting_at_once()
+    while pending or setting_up:  # a few at a time: the next robot forks when one is in the run (or gone)
+        while pending and len(setting_up) < limit:
+            robot = pending.pop(0)
+            pid = os.fork()
+            if pid == 0:
+                _child(robot, agent_args, logs, creds, host, ready)
+            pids[robot] = pid
+            setting_up.add(robot)
+        select.select([ready[0]], [], [], 0.05)
+        try:
+            buf += os.read(ready[0], 65536)
+        except BlockingIOError:
+            pass
+        *lines, buf = buf.split(b"\n")
+        for line in lines:
+            setting_up.discard(int(line))
+        while True:  # a robot that died while setting up frees its place too
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:  # none left
+                setting_up.clear()
+                break
+            if pid == 0:
+                break
+            robot = next(r for r, p in pids.items() if p == pid)
+            codes[robot] = os.waitstatus_to_exitcode(status)
+            setting_up.discard(robot)
+    os.close(ready[1])
     _write_json(logs / "agents.pids.json", {str(r): p for r, p in pids.items()})
     log(f"voronav agents: {len(pids)} robot processes forked (pids in {logs / 'agents.pids.json'})")
     # only now a thread: the stop signal's watcher (the orchestrator's death ends this host, and so the robots)
@@ -100,7 +150,6 @@ def serve_agents(robots: list[int], agent_args: list[str], logs: Path, *, log=pr
 
     stop = StopSignal().install().event
     by_pid = {p: r for r, p in pids.items()}
-    codes: dict[int, int] = {}
     told_at: float | None = None
     while len(codes) < len(pids):
         if stop.is_set() and told_at is None:

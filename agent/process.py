@@ -20,6 +20,7 @@ import time
 import zenoh
 
 from voronav.agent.core import build_agent_core
+from voronav.agent.host import notify_ready
 from voronav.agent.stepper import AgentStepper
 from voronav.world.bus import BusError, Inbox, fetch_run_info, is_result_of, open_session, start_retry_until
 from voronav.world.defaults import WORLD_WAIT
@@ -222,6 +223,7 @@ def run_agent(robot: int, run: str, connect: str, *, timeout: float = WORLD_WAIT
         try:
             info = fetch_run_info(session, keys, timeout, stop=stop)
             shell = AgentShell(session, keys, robot, info, log=log)
+            notify_ready(robot)  # a host forking robots a few at a time may start the next
         except (BusError, MessageError) as exc:
             log(f"voronav agent {robot}: {exc}")
             return 2
