@@ -57,6 +57,7 @@ class ReservationService:
         self.inbox = Inbox()
         self.released: list[tuple[int, list[int]]] = []
         self.recovered = 0  # journal records replayed at start-up
+        self.closed = False  # closing: callbacks still in flight change nothing (the journal is shut)
         self.journal = None
         if journal is not None:
             rec = replay(journal, corridor_ids, self.robots)
@@ -104,6 +105,9 @@ class ReservationService:
             self._refuse(query, "unexpected", f"expected a resv_batch or resv_req, got {msg.TAG}")
             return
         with self.lock:
+            if self.closed:
+                self._refuse(query, "closing", "the reservation service is stopping")
+                return
             if isinstance(msg, RequestBatch):
                 if msg.t < self.now - 1e-9:
                     self._refuse(query, "time backwards", f"batch time {msg.t} is before the service's {self.now}")
@@ -154,12 +158,16 @@ class ReservationService:
             self.inbox.drop("liveliness of a robot not in the run")
             return
         with self.lock:
+            if self.closed:  # the service is ending: a robot lost now is the next service's to journal
+                return
             freed = self._apply(["lost", robot, self.now])
             self.released.append((robot, freed))
 
     def close(self) -> None:
-        if self.journal is not None:
-            self.journal.close()
+        with self.lock:
+            self.closed = True
+            if self.journal is not None:
+                self.journal.close()
 
 
 def serve(run: str, connect: str, *, stop: threading.Event | None = None, timeout: float = WORLD_WAIT,

@@ -61,3 +61,26 @@ def test_damage_in_the_middle_is_named(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(JournalError):
         replay(path, [0, 1])
+
+
+def test_a_robot_lost_while_the_service_closes_changes_nothing(tmp_path):
+    """A liveliness callback still in flight when the service closes its journal is ignored, not a crash (500
+    robots dropping out at once once raised EBADF from the closed journal inside Zenoh's callback)."""
+    import zenoh
+
+    from voronav.reservation.service import ReservationService
+    from voronav.world.keys import Keys
+
+    keys = Keys("closing")
+    path = tmp_path / "j.journal"
+    service = ReservationService([0, 1], keys, robots=[0, 1], journal=str(path))
+
+    class Lost:
+        kind = zenoh.SampleKind.DELETE
+        key_expr = keys.alive_agent(1)
+
+    service.on_liveliness(Lost())
+    assert len(read_records(path)[0]) == 1  # journalled while open
+    service.close()
+    service.on_liveliness(Lost())  # after close: nothing happens, nothing raises
+    assert len(read_records(path)[0]) == 1
