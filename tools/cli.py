@@ -65,14 +65,21 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 def _login(args: argparse.Namespace, role: str) -> None:
     """With ``--auth``: this process logs in as ``role`` (its credentials go into its environment, where
     ``open_session`` finds them); the file must be for this run."""
+    auth = _fleet_auth(args)
+    if auth is not None:
+        os.environ.update(auth.env(role))
+
+
+def _fleet_auth(args: argparse.Namespace):
+    """The ``--auth`` fleet file (None without one); it must be for this run."""
     if not getattr(args, "auth", None):
-        return
+        return None
     from voronav.world.auth import FleetAuth
 
     auth = FleetAuth.from_file(args.auth)
     if auth.run != args.run:
         raise VoronavError(f"--auth {args.auth}: the file is for run {auth.run!r}, not {args.run!r}")
-    os.environ.update(auth.env(role))
+    return auth
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
@@ -413,12 +420,10 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_agents(args: argparse.Namespace) -> int:
     from voronav.agent.host import CREDENTIALS_ENV, serve_agents
 
-    if getattr(args, "auth", None):  # every robot's credentials from the fleet file, each robot keeps its own
-        from voronav.world.auth import FleetAuth, agent_role
+    auth = _fleet_auth(args)
+    if auth is not None:  # every robot's credentials from the fleet file, each robot keeps its own
+        from voronav.world.auth import agent_role
 
-        auth = FleetAuth.from_file(args.auth)
-        if auth.run != args.run:
-            raise VoronavError(f"--auth {args.auth}: the file is for run {auth.run!r}, not {args.run!r}")
         os.environ[CREDENTIALS_ENV] = json.dumps({str(i): list(auth.credentials(agent_role(i))) for i in args.ids})
     agent_args = ["--run", args.run, "--connect", args.connect, "--timeout", str(args.timeout)]
     return serve_agents(args.ids, agent_args, Path(args.logs), log=lambda m: print(m, flush=True))
