@@ -60,11 +60,11 @@ class ReservationService:
         self.closed = False  # closing: callbacks still in flight change nothing (the journal is shut)
         self.journal = None
         if journal is not None:
-            rec = replay(journal, corridor_ids, self.robots)
+            rec = replay(journal, corridor_ids, self.robots, run=keys.run)
             self.table, self.now, self.recovered = rec.table, rec.now, rec.records
             self.released = rec.released
             self.world_t = self.now
-            self.journal = Journal(journal)
+            self.journal = Journal(journal, run=keys.run)
         else:
             self.table = ReservationTable(corridor_ids, robots=self.robots)
 

@@ -104,7 +104,16 @@ def default_run_id(sc: Scenario) -> str:
     return check_run_id(f"{sc.name}-{len(sc.agents)}-{stamp}-{secrets.token_hex(2)}"[:64])
 
 
-def child_env() -> dict[str, str]:
+# Zenoh's own threads in a child (its ZENOH_RUNTIME setting, read once when its first session opens): "zenoh"
+# keeps Zenoh's defaults (six async workers over five runtimes, app, acc, tx, rx x2 and net, each with its blocking
+# pool), "one" hands every runtime over to a single app worker. Hundreds of robot processes on two cores then run
+# hundreds, not a thousand and more, of Zenoh's threads.
+ZENOH_THREADS = {"zenoh": None,
+                 "one": "(app: (worker_threads: 1, max_blocking_threads: 4), acc: (handover: app), "
+                        "tx: (handover: app), rx: (handover: app), net: (handover: app))"}
+
+
+def child_env(zenoh_threads: str = "zenoh") -> dict[str, str]:
     """The children's environment: one BLAS thread each (N processes on few cores; also less memory), and a
     fixed glibc mmap threshold so that the planner's large temporaries go back to the OS when freed (the
     dynamic threshold would keep them in the heap of every robot process)."""
@@ -116,6 +125,8 @@ def child_env() -> dict[str, str]:
     # a robot process keeps at most this many MB of goal fields around blocked regions (its own unblocked field
     # is kept regardless): hundreds of processes must not each grow to the in-process runner's 512 MB
     env.setdefault("VORONAV_FIELD_CACHE_MB", "48")
+    if ZENOH_THREADS[zenoh_threads] is not None:
+        env.setdefault("ZENOH_RUNTIME", ZENOH_THREADS[zenoh_threads])
     return env
 
 
@@ -136,6 +147,7 @@ class FleetOptions:
     # the robots' processes: "spawn" one interpreter each, "fork" them from one host that has loaded the code
     # (agent/host.py: a third of the memory each), "auto" forks fleets of more than FORK_ABOVE
     agent_host: str = "auto"
+    zenoh_threads: str = "zenoh"  # the children's Zenoh threads (ZENOH_THREADS): Zenoh's defaults, or one each
     extra_world_args: list[str] = field(default_factory=list)
 
 
@@ -157,7 +169,10 @@ class FleetRun:
 class Children:
     """The spawned processes, by name; ended by pid."""
 
-    def __init__(self, logs: Path) -> None:
+    def __init__(self, logs: Path, zenoh_threads: str = "zenoh") -> None:
+        if zenoh_threads not in ZENOH_THREADS:
+            raise ValueError(f"zenoh threads {zenoh_threads!r} is not one of {', '.join(ZENOH_THREADS)}")
+        self.zenoh_threads = zenoh_threads
         self.procs: dict[str, subprocess.Popen] = {}
         self.exited: list[tuple[str, subprocess.Popen]] = []  # restarted children's earlier processes
         self.logs = logs
@@ -175,7 +190,7 @@ class Children:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 # PARENT_ENV: a child whose orchestrator dies stops within seconds, and it retries
                                 # connecting to the router (which exists) until its start timeout
-                                env={**child_env(), PARENT_ENV: str(os.getpid()), **(env or {})},
+                                env={**child_env(self.zenoh_threads), PARENT_ENV: str(os.getpid()), **(env or {})},
                                 start_new_session=True)
         self.procs[name] = proc
         return proc
@@ -256,6 +271,10 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     mcap = shown.absolute()
     logs = (Path(opts.logs) if opts.logs else mcap.with_suffix(".logs")).absolute()
     logs.mkdir(parents=True, exist_ok=True)
+    # what an earlier run into the same folder left behind is no part of this one: its service journal (this
+    # service would refuse it) and the agent host's pid and exit files (pids of processes long gone)
+    for stale in ("reservation.journal", "agents.pids.json", "agents.exit.json"):
+        (logs / stale).unlink(missing_ok=True)
     resolved = logs / "scenario.json"
     resolved.write_text(json.dumps(scenario_to_dict(sc)))
     router = None
@@ -318,7 +337,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     subs = [session.declare_subscriber(keys.result, on_result),
             session.declare_subscriber(keys.progress, on_prog),
             session.liveliness().declare_subscriber(keys.alive_agents, on_alive)]
-    children = Children(logs)
+    children = Children(logs, opts.zenoh_threads)
     forked = uses_host(opts.agent_host, n)
     host_pids: dict[int, int] = {}
     interrupted = StopSignal().install()  # its handler only sets a flag: a burst of signals cannot hang it

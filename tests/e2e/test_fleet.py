@@ -40,14 +40,22 @@ def last_json(out: str) -> dict:
 
 @pytest.fixture(scope="module")
 def env1_runs(tmp_path_factory):
-    """The 10-agent env1 demo run twice with the same seed, as processes, through `voronav run`."""
+    """The 10-agent env1 demo run twice with the same seed, as processes, through `voronav run`: the second into
+    the same recording and log folder as the first, whose leftovers (the service's journal above all, which once
+    replayed the first run's bookings and clock into the second) are no part of it."""
+    import shutil
+
     tmp = tmp_path_factory.mktemp("env1")
+    mcap = tmp / "a.mcap"
     runs = []
     for name in ("a", "b"):
-        mcap = tmp / f"{name}.mcap"
         proc = voronav("run", "env1", "--agents", "10", "--json", "--quiet", "-o", str(mcap))
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        runs.append((last_json(proc.stdout), mcap, proc.stdout))
+        kept = tmp / f"{name}-kept.mcap"
+        shutil.copy(mcap, kept)
+        runs.append((last_json(proc.stdout), kept, proc.stdout))
+    service_log = (tmp / "a.logs" / "reservation.log").read_text()
+    assert "recovered" not in service_log and "journal of run" not in service_log, service_log
     return runs
 
 

@@ -80,7 +80,25 @@ def test_a_robot_lost_while_the_service_closes_changes_nothing(tmp_path):
         key_expr = keys.alive_agent(1)
 
     service.on_liveliness(Lost())
-    assert len(read_records(path)[0]) == 1  # journalled while open
+    assert read_records(path)[0] == [["run", "closing"], ["lost", 1, 0.0]]  # journalled while open
     service.close()
     service.on_liveliness(Lost())  # after close: nothing happens, nothing raises
-    assert len(read_records(path)[0]) == 1
+    assert len(read_records(path)[0]) == 2
+
+
+def test_a_journal_of_another_run_is_refused_and_one_of_this_run_recovered(tmp_path):
+    """A journal names its run first; a service of another run refuses it with both names (a stale journal in a
+    reused folder once replayed an earlier run's clock, and the new run's requests were all 'time backwards')."""
+    from voronav.reservation.service import ReservationService
+    from voronav.world.keys import Keys
+
+    path = tmp_path / "reservation.journal"
+    first = ReservationService([0], Keys("run-a"), robots=[1, 2], journal=str(path))
+    first._apply(["batch", encode(BATCHES[0])])
+    first.close()
+    with pytest.raises(JournalError, match="journal of run 'run-a', not of run 'run-b'"):
+        ReservationService([0], Keys("run-b"), robots=[1, 2], journal=str(path))
+    again = ReservationService([0], Keys("run-a"), robots=[1, 2], journal=str(path))
+    assert again.recovered == 1 and again.now == 1.0  # the header is no record of the table's
+    again.close()
+    assert read_records(path)[0][0] == ["run", "run-a"] and len(read_records(path)[0]) == 2
