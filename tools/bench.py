@@ -289,14 +289,16 @@ class _MemoryGuard:
 def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode: str = "lockstep",
                   time_limit: float | None = None, workdir: Path | None = None, memory_floor_mb: float = 1024.0,
                   progress=None, deliveries: tuple[str, ...] | list[str] = ("tick",),
-                  hosts: tuple[str, ...] | list[str] = ("auto",)) -> dict:
+                  hosts: tuple[str, ...] | list[str] = ("auto",),
+                  zenoh_threads: tuple[str, ...] | list[str] = ("zenoh",)) -> dict:
     """Run the fleet (one process per robot) once per agent count and report speed, latency and memory.
 
     Counts up to 60 run env1, more the warehouse, rows 2 m apart. Each MCAP (and the children's logs, in
     ``<mcap>.logs/``) goes to ``workdir``, or to a temporary folder that is removed unless a run failed.
     A run is interrupted when the machine's available memory falls below ``memory_floor_mb`` (0: never).
     ``progress`` gets one line per count (and one every 30 s of a run). Each count runs once per delivery of
-    ``deliveries`` ("tick", "cells"), one after the other: the same fleet measured side by side. CPU is this
+    ``deliveries`` ("tick", "cells"), each robot host of ``hosts`` and each setting of ``zenoh_threads``
+    (orchestrator.ZENOH_THREADS), one after the other: the same fleet measured side by side. CPU is this
     process's (the embedded router's) plus every child's (world, service, robots), from getrusage."""
     import shutil
 
@@ -310,13 +312,14 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
     t_bench = time.perf_counter()
     from voronav.tools.orchestrator import uses_host
 
-    plan = [(n, dv, h) for n in counts for dv in deliveries for h in hosts]
-    for k, (n, delivery, host) in enumerate(plan):
+    plan = [(n, dv, h, z) for n in counts for dv in deliveries for h in hosts for z in zenoh_threads]
+    for k, (n, delivery, host, zt) in enumerate(plan):
         sc = runtime_scenario(n, time_limit=time_limit)
         forked = uses_host(host, n)
         say(f"[{k + 1}/{len(plan)}] {n} agents on {sc.name} ({mode}, {delivery} delivery, "
-            f"{'forked' if forked else 'spawned'}, time limit {sc.time_limit:g} s): starting {n + 2} processes")
-        mcap = root / f"runtime-{sc.name}-{n}-{delivery}-{'fork' if forked else 'spawn'}.mcap"
+            f"{'forked' if forked else 'spawned'}, Zenoh threads {zt}, time limit {sc.time_limit:g} s): "
+            f"starting {n + 2} processes")
+        mcap = root / f"runtime-{k + 1:02d}-{sc.name}-{n}-{delivery}-{'fork' if forked else 'spawn'}-{zt}.mcap"
         last = [time.perf_counter(), False]
 
         def on_progress(p, n=n, last=last) -> None:
@@ -325,7 +328,7 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
                 say(f"    {n} agents: sim {p.t:6.1f} s, arrived {p.arrived}/{p.agents}, collided {p.collided}")
 
         opts = FleetOptions(mode=mode, mcap=mcap, start_timeout=max(300.0, 3.0 * n), delivery=delivery,
-                            agent_host=host)
+                            agent_host=host, zenoh_threads=zt)
         t0 = time.perf_counter()
         cpu0 = _cpu_s()
         guard = _MemoryGuard(memory_floor_mb)
@@ -336,7 +339,8 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
         row = _runtime_row(n, sc, fr, time.perf_counter() - t0)
         cpu = [b - a for a, b in zip(cpu0, _cpu_s())]
         robot_ticks = fr.summary.get("robot_ticks")
-        row.update(delivery=delivery, host="fork" if forked else "spawn", cpu_router_s=cpu[0], cpu_children_s=cpu[1],
+        row.update(delivery=delivery, host="fork" if forked else "spawn", zenoh_threads=zt,
+                   cpu_router_s=cpu[0], cpu_children_s=cpu[1],
                    cpu_ms_per_robot_tick=(1e3 * sum(cpu) / robot_ticks) if robot_ticks else None,
                    world_puts_per_robot_tick=(fr.summary.get("world_puts") / robot_ticks) if robot_ticks else None,
                    world_bytes_per_robot_tick=(fr.summary.get("world_put_bytes") / robot_ticks)
@@ -405,16 +409,16 @@ def format_runtime(result: dict) -> str:
     def f(v, spec: str = ".1f") -> str:
         return "-" if v is None else format(v, spec)
 
-    head = (f"{'agents':>6} {'env':<12} {'deliv':<5} {'host':<5} {'sim s':>6} {'wall s':>7} {'w/sim':>6} {'steady':>6} "
-            f"{'tick p50':>8} {'p99 ms':>7} {'live s':>6} {'RSS med/max':>12} {'PSS med/max':>12} {'CPU ms':>6} "
-            f"{'msg':>4} {'success':>7} {'coll':>4} {'dead':>4}  end")
+    head = (f"{'agents':>6} {'env':<12} {'deliv':<5} {'host':<5} {'zt':<5} {'sim s':>6} {'wall s':>7} {'w/sim':>6} "
+            f"{'steady':>6} {'tick p50':>8} {'p99 ms':>7} {'live s':>6} {'RSS med/max':>12} {'PSS med/max':>12} "
+            f"{'CPU ms':>6} {'msg':>4} {'success':>7} {'coll':>4} {'dead':>4}  end")
     lines = [f"runtime benchmark: one process per robot, {result.get('mode', 'lockstep')}, "
              f"{result.get('cpus') or '?'} CPUs, bench wall {f(result.get('bench_wall_s'), '.0f')} s", head]
     for r in result["rows"]:
         end = r.get("end_reason") if r.get("ok") else f"FAILED: {r.get('error') or r.get('end_reason')}"
         lines.append(
             f"{r['agents']:>6} {r['env']:<12} {r.get('delivery', 'cells'):<5} {r.get('host', 'spawn'):<5} "
-            f"{f(r.get('sim_s')):>6} "
+            f"{r.get('zenoh_threads', 'zenoh'):<5} {f(r.get('sim_s')):>6} "
             f"{f(r.get('wall_s')):>7} "
             f"{f(r.get('wall_per_sim'), '.2f'):>6} {f(r.get('steady_wall_per_sim'), '.2f'):>6} "
             f"{f(r.get('tick_p50_ms'), '.2f'):>8} {f(r.get('tick_p99_ms'), '.2f'):>7} "
@@ -424,7 +428,8 @@ def format_runtime(result: dict) -> str:
             f"{f(r.get('success_rate'), '.2f'):>7} "
             f"{f(r.get('collided'), 'd'):>4} {f(r.get('deadlocked'), 'd'):>4}  {end}")
     lines.append("  w/sim: wall s per sim s with start-up; steady: without the wait until all were live;")
-    lines.append("  live s: first spawn to every agent live; memory: peak sampled MB per agent process")
+    lines.append("  zt: Zenoh's threads per child (zenoh: its defaults; one: a single worker); live s: first spawn "
+                 "to every agent live; memory: peak sampled MB per agent process")
     lines.append("  CPU ms: every process's CPU (router, world, service, robots) per robot-tick; msg: messages the "
                  "world publishes per robot-tick")
     lines.append("targets:")

@@ -168,9 +168,15 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     bad = [h for h in args.agent_host if h not in ("auto", "fork", "spawn")]
     if bad:
         raise VoronavError(f"--agent-host: {bad[0]!r} is not one of auto, fork, spawn")
+    from voronav.tools.orchestrator import ZENOH_THREADS
+
+    bad = [z for z in args.zenoh_threads if z not in ZENOH_THREADS]
+    if bad:
+        raise VoronavError(f"--zenoh-threads: {bad[0]!r} is not one of {', '.join(ZENOH_THREADS)}")
     result = bench_runtime(args.agents, mode=args.mode, time_limit=args.time_limit,
                            workdir=Path(args.keep) if args.keep else None, memory_floor_mb=args.memory_floor,
-                           progress=progress, deliveries=args.delivery, hosts=args.agent_host)
+                           progress=progress, deliveries=args.delivery, hosts=args.agent_host,
+                           zenoh_threads=args.zenoh_threads)
     print(format_runtime(result))
     if args.json:
         print(json.dumps(result))
@@ -873,6 +879,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent-host", type=_csv_list(str, "--agent-host"), default=["auto"], metavar="H,H",
                    help="robot processes: fork, spawn, auto or several, side by side (default auto: fork above "
                    "20 robots)")
+    p.add_argument("--zenoh-threads", type=_csv_list(str, "--zenoh-threads"), default=["zenoh"], metavar="Z,Z",
+                   help="Zenoh's threads in each child process: zenoh (its defaults, six workers), one (every "
+                   "runtime on one worker) or both, side by side (default zenoh)")
     p.add_argument("--keep", metavar="DIR", help="write the recordings and logs here and keep them "
                    "(default: a temporary folder, kept only when a run fails)")
     p.add_argument("--memory-floor", type=float, default=1024.0, metavar="MB", help="interrupt a run when the "
