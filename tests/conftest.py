@@ -5,8 +5,15 @@ from __future__ import annotations
 import os
 
 import pytest
+from hypothesis import settings
 
 E2E = os.path.join("tests", "e2e") + os.sep
+
+# property tests draw the same examples on every run (a test run must not pass or fail by the draw);
+# `pytest --hypothesis-profile=explore` searches afresh, with more examples, to look for new counterexamples
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False, max_examples=500)
+settings.load_profile("deterministic")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -63,6 +63,21 @@ def _drive(c: Commitment, pose, v, w, t, wanted, cell=None):
 def test_a_robot_is_always_where_every_run_it_announced_says_it_can_be(targets, every, brake):
     """Whatever the core wants (targets that jump every few ticks, hard stops), the robot never leaves what any
     of its runs of the last horizon tells a receiver: the stretch up to the receiver's now, with its buffer."""
+    assert _strays(targets, every, brake) == []
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: a run that announces standing still where the robot cannot "
+                   "brake to a stop in time; the robot ends up to 5 mm outside its announced set")
+def test_a_run_that_announces_a_stop_the_robot_cannot_brake_to():
+    """A counterexample the search found (random draws, `--hypothesis-profile=explore`): targets behind the robot
+    after a few ticks; when no speed keeps its runs, the next run announces standing where the robot is, but it
+    is still moving at 0.4 m/s, and it comes out 0.090 m from the run of 1.0 s whose buffer is 0.085 m."""
+    assert _strays([(3.0, 1.0), (2.0, 1.0), (0.0, 0.0)], 6, 0.0) == []
+
+
+def _strays(targets, every, brake) -> list[str]:
+    """Every (tick, run) where the robot is outside what a run it sent tells a receiver."""
+    out = []
     c = Commitment(P, LIM, DT, ControllerParams(), None)
     pose, v, w = np.array([0.0, 0.0, 0.0]), 0.0, 0.0
     sent: list[tuple[float, float, float, list[int]]] = []
@@ -82,7 +97,9 @@ def test_a_robot_is_always_where_every_run_it_announced_says_it_can_be(targets, 
                 continue
             pts, buf = swept(xb, yb, rb, age, P, LIM.v_max, DT)
             gap = float(np.min(np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1])))
-            assert gap <= buf + 1e-9, f"t={now:.1f}: {gap:.3f} m from the run sent at {tb:.1f} (buffer {buf:.3f})"
+            if gap > buf + 1e-9:
+                out.append(f"t={now:.1f}: {gap:.3f} m from the run sent at {tb:.1f} (buffer {buf:.3f})")
+    return out
 
 
 @settings(max_examples=12, deadline=None)
