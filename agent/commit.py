@@ -176,6 +176,10 @@ class Commitment:
         return self.h
 
     # ------------------------------------------------------------------ the promise
+    def forget(self) -> None:
+        """Drop every announcement (the ablation ``commit-nokeep``: what it announced binds nothing)."""
+        self._binding = []
+
     def _expire(self, t: float) -> None:
         self._binding = [a for a in self._binding if a.t + a.h >= t - _EPS]
 

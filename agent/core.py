@@ -523,7 +523,7 @@ class AgentCore:
         with the stretch of run it can be on kept for the cell (``_sweeps``)."""
         nb = self.neighbours.around(t, pose[:2])
         self._sweeps = None
-        if self.commitment is None or not len(nb):
+        if self.commitment is None or not self.variant.predict or not len(nb):
             return nb
         sweeps, p = [], nb.p.copy()
         for j, rid in enumerate(nb.ids):
@@ -575,7 +575,7 @@ class AgentCore:
             pts, buf = np.empty((len(beacons), 2)), np.empty(len(beacons))
             for j, b in enumerate(beacons):
                 got = None
-                if b.run:
+                if b.run and self.variant.predict:
                     age = min(tau - b.t, run_horizon(b.run, cfg.commit))
                     got = predicted(b.x, b.y, b.run, age, cfg.commit, cfg.limits.v_max)
                 pts[j], buf[j] = got if got is not None else (np.array([b.x, b.y]), cfg.commit.tube)
@@ -588,7 +588,10 @@ class AgentCore:
         """Variant commit: the command that keeps the robot's announced runs, and this tick's beacon with the
         run it announces now."""
         c = self.commitment
-        v, w = c.drive(t, pose, st.v, st.omega, (v, w), cell)
+        if self.variant.keep:
+            v, w = c.drive(t, pose, st.v, st.omega, (v, w), cell)
+        else:  # ablation commit-nokeep: each run is a fresh forecast that binds nothing
+            c.forget()
         pts = c.announce(t, pose, v, w, free, self._cell_at(t, pose))
         p = self.cfg.commit
         return v, w, dataclasses.replace(beacon, run=encode_run(st.x, st.y, pts, p.sample, p.quantum))

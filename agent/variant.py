@@ -18,6 +18,8 @@ class VariantFlags:
     corridors: bool  # corridor reservation (Section V)
     orca: bool  # the ORCA baseline instead of the cell
     commit: bool = False  # committed runs: announce the next seconds of motion, keep to them (agent/commit.py)
+    keep: bool = False  # commit: the robot keeps to the runs it announced (off: they are forecasts only)
+    predict: bool = False  # commit: receivers place a neighbour on its run (off: the lag-aware buffer)
 
     @staticmethod
     def of(name: str, *, lag_aware: bool = True) -> VariantFlags:
@@ -29,7 +31,9 @@ class VariantFlags:
             raise ValueError(f"unknown variant {name!r}; known: {', '.join(Variant)}") from None
         layered = (Variant.INDEPENDENT, Variant.BVC, Variant.BVC_LAG, Variant.CONGESTION, Variant.FULL,
                    Variant.COMMIT)
-        depth = layered.index(v) if v in layered else -1
+        ablations = {Variant.COMMIT_NOKEEP: (False, True), Variant.COMMIT_NOPREDICT: (True, False)}
+        depth = layered.index(v) if v in layered else 5 if v in ablations else -1
+        keep, predict = ablations.get(v, (True, True))
         return VariantFlags(name=v, bvc=depth >= 1, lag_aware=lag_aware and depth >= 2,
                             congestion=depth >= 3, corridors=depth >= 4, orca=v is Variant.ORCA,
-                            commit=depth >= 5)
+                            commit=depth >= 5, keep=depth >= 5 and keep, predict=depth >= 5 and predict)

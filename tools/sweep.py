@@ -32,7 +32,8 @@ METRICS = tuple(f.name for f in fields(RunMetrics))
 COLUMNS = ("run_id", *PARAMS, *(m for m in METRICS if m not in PARAMS), "collided_fraction", "deadlocked_fraction",
            "end_reason", "runner", "mcap", "run_wall_s", *PROVENANCE_COLUMNS)
 # tables and figures list the variants in the method's ablation order, then the baselines
-VARIANT_ORDER = ("commit", "full", "congestion", "bvc-lag", "bvc", "orca", "independent")
+VARIANT_ORDER = ("commit", "commit-nokeep", "commit-nopredict", "full", "congestion", "bvc-lag", "bvc", "orca",
+                 "independent")
 SUMMARY_METRICS = ("success_rate", "collided_fraction", "deadlocked_fraction", "robot_contact",
                    "obstacle_contact", "path_length", "makespan", "min_separation")
 

@@ -30,7 +30,9 @@ class Variant(StrEnum):
     ``bvc``: + Buffered Voronoi Cell following with a one-tick buffer (the plain method); ``bvc-lag``: + the
     lag-aware buffer; ``congestion``: + congestion replanning; ``full``: + corridor reservation (the paper's
     method); ``commit``: + committed runs, ``full`` made lag-tolerant (beyond the paper: ``agent/commit.py``);
-    ``orca``: the lattice path followed with ORCA instead of BVC (a baseline).
+    ``orca``: the lattice path followed with ORCA instead of BVC (a baseline). Two ablations of ``commit``:
+    ``commit-nokeep`` shares its forecast runs and receivers place it on them, but it does not keep to them;
+    ``commit-nopredict`` keeps to its runs, but receivers ignore them (the lag-aware buffer, as ``full``).
     """
 
     INDEPENDENT = "independent"
@@ -40,6 +42,8 @@ class Variant(StrEnum):
     FULL = "full"
     COMMIT = "commit"
     ORCA = "orca"
+    COMMIT_NOKEEP = "commit-nokeep"
+    COMMIT_NOPREDICT = "commit-nopredict"
 
 
 class RunMode(StrEnum):

@@ -66,6 +66,18 @@ def test_each_variant_adds_one_layer(name, bvc, lag, congestion, corridors, orca
     assert not VariantFlags.of(name, lag_aware=False).lag_aware
 
 
+@pytest.mark.parametrize("name, commit, keep, predict", [
+    ("full", False, False, False),
+    ("commit", True, True, True),
+    ("commit-nokeep", True, False, True),
+    ("commit-nopredict", True, True, False),
+])
+def test_the_commit_ablations_drop_one_half_each(name, commit, keep, predict):
+    f = VariantFlags.of(name)
+    assert (f.commit, f.keep, f.predict) == (commit, keep, predict)
+    assert f.corridors and f.congestion and f.lag_aware  # everything of full underneath
+
+
 def test_an_unknown_variant_is_named():
     with pytest.raises(ValueError, match="unknown variant 'fast'; known: independent, bvc"):
         VariantFlags.of("fast")
@@ -477,3 +489,41 @@ def test_a_robot_wedged_against_a_wall_backs_off_along_the_clearance_and_replans
         if not core.resolver.escaping:
             break
     assert not core.resolver.escaping and core.path_id > path_id
+
+
+def _commit_ticks(sc, variant, ticks=12):
+    """A core of ``variant`` driving off from robot 0's start for ``ticks`` with robot 1 heard 1 s late, 1.5 m
+    ahead of it, announcing a run that stands still: (core, the cells of each tick)."""
+    from voronav.agent.commit import encode_run
+
+    core = build_agent_core(sc, sc.agents[0], variant=variant)
+    x, y, th = sc.agents[0].start
+    ox, oy = x + 1.5 * math.cos(th), y + 1.5 * math.sin(th)
+    run = encode_run(ox, oy, np.array([[ox, oy]] * 10), 0.1, 0.01)
+    pose, v, cells = np.array([x, y, th]), 0.0, []
+    for k in range(ticks):
+        t = 1.0 + 0.1 * k
+        b = Beacon(1, k + 1, t - 1.0, ox, oy, th, 0.0, 0.0, 0.3, DRIVING, run=run)
+        act = core.step(Observation(t, RobotState(0, t, *pose, v, 0.0), beacons=(b,)))
+        cells.append(core.last_cell)
+        v, w = act.command.v, act.command.omega
+        pose = pose + 0.1 * np.array([v * math.cos(pose[2]), v * math.sin(pose[2]), w])
+    return core, cells
+
+
+def test_commit_nopredict_reads_no_run_and_commit_nokeep_keeps_none(two_sc):
+    """The ablations of variant commit: ``commit-nopredict`` places a neighbour at its beacon with the lag-aware
+    buffer, as ``full`` does (the same cell, tick for tick, until their commands differ), where ``commit`` places
+    it on its run; ``commit-nokeep`` announces runs that bind nothing (never refuses its core's command), where
+    ``commit`` has a second's worth of runs binding it."""
+    full, full_cells = _commit_ticks(two_sc, "full", 1)
+    blind, blind_cells = _commit_ticks(two_sc, "commit-nopredict", 1)
+    seer, seer_cells = _commit_ticks(two_sc, "commit", 1)
+    assert blind._sweeps is None and seer._sweeps is not None
+    np.testing.assert_allclose(blind_cells[0].offsets, full_cells[0].offsets)
+    assert not np.allclose(seer_cells[0].offsets, full_cells[0].offsets)  # on the run: no second of growth
+    nokeep, _ = _commit_ticks(two_sc, "commit-nokeep")
+    keep, _ = _commit_ticks(two_sc, "commit")
+    assert keep.commitment.h == pytest.approx(1.0) and nokeep.commitment.h == pytest.approx(1.0)
+    assert nokeep.commitment.refused == 0 and len(nokeep.commitment._binding) == 1
+    assert len(keep.commitment._binding) > 5
