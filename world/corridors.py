@@ -55,8 +55,13 @@ aisle segments) adjoin with no room between them.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import tempfile
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -134,10 +139,53 @@ class Corridor:
         }
 
 
-def scenario_corridors(sc: Scenario) -> tuple[Corridor, ...]:
+def scenario_corridors(sc: Scenario, *, use_cache: bool = True, cache_root: Path | None = None
+                       ) -> tuple[Corridor, ...]:
     """The corridors of a scenario: what every process of a run derives (the world, the service, each robot),
-    so they must come from this one definition to agree on every corridor's id."""
-    return detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    so they must come from this one definition to agree on every corridor's id.
+
+    Cached on disk beside the lattices (``<cache>/corridors/<key>.json``), under a key of the map, the robot's
+    radius and margin and this module's own source (a change to the detection is a new key): a fleet of 500
+    robots then detects them once, not 500 times (0.4 s each on a 120 m warehouse). A damaged entry is detected
+    again; what the file holds is exactly what detection returns (floats written as their shortest repr)."""
+    if not use_cache:
+        return detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    from voronav.agent.lattice import cache_dir
+
+    key = corridor_key(sc.world, sc.robot.radius, sc.planner.margin)
+    path = (cache_root or cache_dir()) / "corridors" / f"{key}.json"
+    try:
+        doc = json.loads(path.read_text())
+        if doc.get("key") == key:
+            return tuple(Corridor(int(c["id"]), tuple((float(x), float(y)) for x, y in c["centreline"]),
+                                  float(c["length"]), float(c["width"]),
+                                  tuple(tuple((float(x), float(y)) for x, y in j) for j in c["junctions"]))
+                         for c in doc["corridors"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass  # none yet, or damaged: detected again and written below
+    corridors = detect_corridors(sc.world, sc.robot.radius, margin=sc.planner.margin)
+    doc = {"key": key, "corridors": [{"id": c.id, "centreline": c.centreline, "length": c.length, "width": c.width,
+                                      "junctions": c.junctions} for c in corridors]}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{key}-", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(doc, f)
+            os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the whole new one
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+    except OSError:
+        pass  # a read-only cache only costs the next process the detection
+    return corridors
+
+
+def corridor_key(world: WorldMap, robot_radius: float, margin: float) -> str:
+    """Cache key of a map's corridors: the map, the robot's size and this module's source."""
+    h = hashlib.sha256()
+    h.update(f"{world.digest()}|{robot_radius:.9f}|{margin:.9f}|".encode())
+    h.update(Path(__file__).read_bytes())
+    return h.hexdigest()[:20]
 
 
 def detect_corridors(world: WorldMap, robot_radius: float, *, margin: float = 0.05, min_length: float | None = None,

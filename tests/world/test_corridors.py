@@ -252,3 +252,25 @@ def test_movingai_warehouse_one_corridor_per_aisle_segment():
         (x0, y0), (x1, y1) = c.ends
         assert min(abs(x1 - x0), abs(y1 - y0)) < 0.05 and c.length < 11.5
         assert c.width == pytest.approx(1.0, abs=0.06)
+
+
+def test_corridors_are_cached_exactly_and_a_damaged_entry_is_detected_again(tmp_path):
+    """A fleet detects a map's corridors once: the cache gives exactly what detection gives (the same ids,
+    centrelines to the last bit, junctions), under a key that changes with the robot; a damaged file is
+    detected again and rewritten."""
+    from voronav.world.corridors import corridor_key, scenario_corridors
+    from voronav.world.scenario import movingai_scenario
+
+    sc = movingai_scenario(FilePath(voronav.world.__file__).parent / "data" / "movingai" / "room-32-32-4.map",
+                           agents=5)
+    fresh = scenario_corridors(sc, use_cache=False)
+    assert len(fresh) > 20
+    cold = scenario_corridors(sc, cache_root=tmp_path)
+    (entry,) = (tmp_path / "corridors").iterdir()
+    warm = scenario_corridors(sc, cache_root=tmp_path)
+    assert cold == fresh and warm == fresh
+    assert [c.polygon.wkb for c in warm] == [c.polygon.wkb for c in fresh]
+    entry.write_text('{"key": "' + entry.stem + '", "corridors": [{"id": 1}]}')  # damaged
+    assert scenario_corridors(sc, cache_root=tmp_path) == fresh
+    assert scenario_corridors(sc, cache_root=tmp_path) == fresh and "centreline" in entry.read_text()
+    assert corridor_key(sc.world, 0.3, 0.05) != corridor_key(sc.world, 0.25, 0.05)
