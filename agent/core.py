@@ -245,7 +245,7 @@ class AgentCore:
         t = obs.t
         st = obs.state
         pose = np.array([st.x, st.y, st.theta])
-        self.neighbours.hear(obs.beacons)
+        self.neighbours.hear(obs.beacons, t)
         if self.commitment is not None:  # the delay beacons take to arrive: what this robot's commitment covers
             self.commitment.observe(t, [t - b.t for b in obs.beacons if b.robot != self.id])
         requests: list[ReservationRequest] = []
@@ -408,7 +408,8 @@ class AgentCore:
         cell = None
         if self.variant.bvc:
             nb = self._around(t, pose)
-            target = self.make_way.step(t, pose, self.neighbours.beacons, nb, cfg.beacon_timeout)
+            # the robots heard lately, however late their beacons: the timeout is of hearing, not of age
+            target = self.make_way.step(t, pose, self.neighbours.recent(t), nb, math.inf)
             if target is not None:
                 cell = self._cell(pose, nb) if len(nb) else None
         if target is None:

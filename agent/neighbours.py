@@ -61,25 +61,35 @@ class NeighbourMemory:
         self.timeout = timeout  # forget a robot not heard from for this long (s)
         self.sensing_radius = sensing_radius
         self.beacons: dict[int, Beacon] = {}
+        self._heard: dict[int, float] = {}  # robot -> when its newest beacon arrived (this robot's clock)
         self._anchor: dict[int, tuple[float, float, float]] = {}  # robot -> (x, y, t) where it last moved to
 
-    def hear(self, beacons) -> None:
-        """Keep the newest beacon of each sender (a delayed older one never replaces a newer)."""
+    def hear(self, beacons, t: float | None = None) -> None:
+        """Keep the newest beacon of each sender (a delayed older one never replaces a newer), heard at ``t``
+        (default: when it was sent)."""
         for b in beacons:
             if b.robot != self.me:
                 old = self.beacons.get(b.robot)
                 if old is None or b.t >= old.t:
                     self.beacons[b.robot] = b
+                    self._heard[b.robot] = b.t if t is None else max(float(t), b.t)
                     ax, ay, _ = self._anchor.get(b.robot, (math.inf, math.inf, b.t))
                     if math.hypot(b.x - ax, b.y - ay) >= STILL:
                         self._anchor[b.robot] = (b.x, b.y, b.t)
 
+    def recent(self, t: float) -> dict[int, Beacon]:
+        """The newest beacon of every robot heard within ``timeout`` (however old the beacon), by id."""
+        return {rid: b for rid, b in self.beacons.items() if t - self._heard[rid] <= self.timeout}
+
     def around(self, t: float, xy) -> Neighbours:
-        """Robots heard within ``timeout`` whose beacon places them within the sensing radius, by id."""
+        """Robots heard within ``timeout`` whose beacon places them within the sensing radius, by id. Heard is
+        when the newest beacon arrived, not when it was sent: a channel that delays every beacon by more than
+        the timeout must leave the robot with neighbours whose disks grow by their age, not with none (each
+        robot then drove as if alone, and at 2 s of beacon delay every one of them collided)."""
         rows = []
         bound: list[int | None] = []
         for rid, b in sorted(self.beacons.items()):
-            if t - b.t > self.timeout:
+            if t - self._heard[rid] > self.timeout:
                 continue
             if math.hypot(b.x - xy[0], b.y - xy[1]) > self.sensing_radius:
                 continue
