@@ -15,6 +15,7 @@ import numpy as np
 from voronav.world.messages import ARRIVED, DRIVING, STOPPED, Beacon
 
 STILL = 0.05  # m: a neighbour whose beacons stay within this of where it last moved to stands still
+STILL_HEARD = 0.5  # s: a neighbour whose beacons still arrived this recently is kept, however old they are
 
 
 @dataclass(frozen=True)
@@ -77,19 +78,25 @@ class NeighbourMemory:
                     if math.hypot(b.x - ax, b.y - ay) >= STILL:
                         self._anchor[b.robot] = (b.x, b.y, b.t)
 
+    def _kept(self, rid: int, b: Beacon, t: float) -> bool:
+        """A robot counts while its newest beacon is at most ``timeout`` old, or while its beacons still arrive
+        (one within ``STILL_HEARD`` s): then the channel is slow, not the robot gone. For channels that delay
+        less than ``timeout - STILL_HEARD`` this is the age rule alone."""
+        return t - b.t <= self.timeout or t - self._heard[rid] <= STILL_HEARD
+
     def recent(self, t: float) -> dict[int, Beacon]:
-        """The newest beacon of every robot heard within ``timeout`` (however old the beacon), by id."""
-        return {rid: b for rid, b in self.beacons.items() if t - self._heard[rid] <= self.timeout}
+        """The newest beacon of every robot that counts now (:meth:`_kept`), by id."""
+        return {rid: b for rid, b in self.beacons.items() if self._kept(rid, b, t)}
 
     def around(self, t: float, xy) -> Neighbours:
-        """Robots heard within ``timeout`` whose beacon places them within the sensing radius, by id. Heard is
-        when the newest beacon arrived, not when it was sent: a channel that delays every beacon by more than
-        the timeout must leave the robot with neighbours whose disks grow by their age, not with none (each
-        robot then drove as if alone, and at 2 s of beacon delay every one of them collided)."""
+        """Robots that count (:meth:`_kept`) whose beacon places them within the sensing radius, by id. A
+        channel that delays every beacon by more than the timeout leaves the robot with neighbours whose disks
+        grow by their age, not with none (by age alone each robot drove as if alone, and at 2 s of beacon delay
+        every one of them collided)."""
         rows = []
         bound: list[int | None] = []
         for rid, b in sorted(self.beacons.items()):
-            if t - self._heard[rid] > self.timeout:
+            if not self._kept(rid, b, t):
                 continue
             if math.hypot(b.x - xy[0], b.y - xy[1]) > self.sensing_radius:
                 continue

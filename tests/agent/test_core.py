@@ -98,9 +98,9 @@ def test_neighbour_memory_keeps_the_newest_beacon_and_forgets_the_old_and_far():
 
 
 def test_a_neighbour_heard_lately_counts_however_late_its_beacons_are():
-    """The timeout is of hearing, not of the beacon's age: with every beacon 2.5 s late (more than the timeout)
-    the neighbour is still there, its disk grown by its age; once nothing arrives for the timeout it is gone.
-    (Judged by age, a 2 s beacon delay left every robot with no neighbours: all 20 collided.)"""
+    """With every beacon 2.5 s late (more than the timeout) the neighbour is still there while its beacons keep
+    arriving, its disk grown by its age; once none has arrived for 0.5 s it is gone. (Judged by age alone, a 2 s
+    beacon delay left every robot with no neighbours: all 20 collided.)"""
     mem = NeighbourMemory(0, timeout=2.0, sensing_radius=6.0)
     for k in range(10):
         t = 3.0 + 0.1 * k
@@ -108,8 +108,11 @@ def test_a_neighbour_heard_lately_counts_however_late_its_beacons_are():
         nb = mem.around(t, (0.0, 0.0))
         assert nb.ids.tolist() == [4] and nb.age.tolist() == [pytest.approx(2.5)]
         assert list(mem.recent(t)) == [4]
-    assert mem.around(5.8, (0.0, 0.0)).ids.tolist() == [4]  # last heard at 3.9
-    assert len(mem.around(6.0, (0.0, 0.0))) == 0 and mem.recent(6.0) == {}
+    assert mem.around(4.3, (0.0, 0.0)).ids.tolist() == [4]  # last heard at 3.9
+    assert len(mem.around(4.5, (0.0, 0.0))) == 0 and mem.recent(4.5) == {}
+    fresh = NeighbourMemory(0, timeout=2.0, sensing_radius=6.0)  # a beacon younger than the timeout: the age rule
+    fresh.hear([_beacon(4, 1.0, 0.0, t=3.0)], 3.5)
+    assert fresh.around(4.9, (0.0, 0.0)).ids.tolist() == [4] and len(fresh.around(5.1, (0.0, 0.0))) == 0
 
 
 def test_parked_neighbours_are_arrived_or_stopped():
