@@ -230,7 +230,7 @@ def test_the_lag_study_table_is_the_committed_sweep():
 
     repo = Path(__file__).resolve().parents[2]
     rows = read_rows(repo / "docs" / "lag-sweep.csv")
-    assert len(rows) == 270
+    assert len(rows) == 315  # 7 variants x 5 delays x 3 losses x 3 seeds
     table = markdown_table(rows)
     assert table.splitlines()[0] == "| variant | loss | 0 ms | 100 ms | 200 ms | 500 ms | 1000 ms |"
     assert table in (repo / "docs" / "lag-study.md").read_text()
@@ -242,17 +242,23 @@ EXACT_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_leng
 
 
 @pytest.mark.slow
-def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path):
-    """docs/lag-commit.csv was made by one version of the code (its rows say which); re-running one of its rows
+@pytest.mark.parametrize("variant, delay, loss, seed", [
+    ("commit", 100.0, 0.1, 1),
+    ("full", 500.0, 0.1, 1),  # the row that came out different when the study was made in parts
+    ("congestion", 200.0, 0.3, 2),
+])
+def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path, variant, delay, loss, seed):
+    """docs/lag-sweep.csv was made by one version of the code (its rows say which); re-running a few of its rows
     with today's code gives every metric exactly (lockstep runs are deterministic). When this fails the study is
     stale: re-make it (`voronav sweep`, see docs/lag-study.md) rather than editing the expectation."""
     from voronav.tools.sweep import run_point
     from voronav.world.provenance import versions_of
 
     repo = Path(__file__).resolve().parents[2]
-    rows = read_rows(repo / "docs" / "lag-commit.csv")
+    rows = read_rows(repo / "docs" / "lag-sweep.csv")
     assert len(versions_of(rows)) == 1 and "unknown" not in versions_of(rows)  # one code version made it all
-    row = next(r for r in rows if r["beacon_delay_ms"] == 100 and r["loss"] == 0.1 and r["seed"] == 1)
+    row = next(r for r in rows if r["variant"] == variant and r["beacon_delay_ms"] == delay and r["loss"] == loss
+               and r["seed"] == seed)
     point = expand_grid(envs=[row["env"]], agents=[], spacings=[], variants=[row["variant"]],
                         delays=[row["beacon_delay_ms"]], losses=[row["loss"]], seeds=[row["seed"]])[0]
     assert point.run_id == row["run_id"]
