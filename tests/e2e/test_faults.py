@@ -262,7 +262,7 @@ def test_the_service_killed_at_several_moments_is_restarted_from_its_journal(tmp
     """kill -9 of the reservation service three times during an env1 run of 10 robots: the orchestrator restarts
     it from its journal each time, each restart recovers every record written before, every robot arrives, and
     the recorded poses never show two robots inside one corridor from opposite ends."""
-    from voronav.reservation.journal import read_records
+    from voronav.reservation.journal import journal_run, read_records
     from voronav.world.corridors import scenario_corridors
 
     mcap = tmp_path / "kills.mcap"
@@ -290,7 +290,8 @@ def test_the_service_killed_at_several_moments_is_restarted_from_its_journal(tmp
             os.kill(svc[0], signal.SIGKILL)
             while alive(svc[0]):
                 time.sleep(0.01)  # bounded: a killed process is reaped at once
-            at_kill.append(len(read_records(logs / "reservation.journal")[0]))
+            records = read_records(logs / "reservation.journal")[0]
+            at_kill.append(len(records) - (journal_run(records) is not None))  # the run's record is no table's
             kills += 1
             next_kill = time.monotonic() + 1.0
         out, err = proc.communicate(timeout=300)

@@ -51,8 +51,9 @@ def env1_runs(tmp_path_factory):
     for name in ("a", "b"):
         proc = voronav("run", "env1", "--agents", "10", "--json", "--quiet", "-o", str(mcap))
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        kept = tmp / f"{name}-kept.mcap"
+        kept = tmp / f"{name}-kept.mcap"  # the second run writes over the first's recording and picture
         shutil.copy(mcap, kept)
+        shutil.copy(mcap.with_suffix(".png"), kept.with_suffix(".png"))
         runs.append((last_json(proc.stdout), kept, proc.stdout))
     service_log = (tmp / "a.logs" / "reservation.log").read_text()
     assert "recovered" not in service_log and "journal of run" not in service_log, service_log
@@ -65,7 +66,8 @@ def test_env1_ten_agents_as_processes_succeed(env1_runs):
         assert key in doc, key
     assert doc["agents"] == 10 and doc["success_rate"] == 1.0 and doc["collided"] == 0
     assert doc["end_reason"] == "all arrived" and doc["malformed"] == 0
-    assert Path(doc["mcap"]) == mcap and mcap.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+    assert Path(doc["mcap"]) == mcap.parent / "a.mcap"  # where `-o` said (kept: a copy, run b wrote there too)
+    assert mcap.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
     assert "success rate" in out  # the summary table is printed
 
 
