@@ -222,11 +222,13 @@ class WorldShell:
             self.log(f"voronav world: reservation query failed: {zenoh_reason(exc)}")
         return None
 
-    def _service(self, d: Deliveries) -> ReplyBatch:
+    def _service(self, d: Deliveries, fleet: FleetSim | None = None) -> ReplyBatch:
         """The service's replies to this tick's requests. In lockstep a service that is down (its liveliness token
         gone, or no answer) is waited for, up to ``service_wait`` s, and asked again: the orchestrator restarts it
         from its journal, and a request it journaled before dying gets the same reply again (request ids make
-        requests idempotent), so sim time does not run on without it."""
+        requests idempotent), so sim time does not run on without it. Before each new ask the world says where
+        its clock is (a progress message): a service restarted from a journal whose last record is seconds old
+        knows no later time, and refuses a batch that far ahead of what it knows."""
         batch = RequestBatch(d.t, d.requests)
         out = self._ask_service(batch)
         if out is not None:
@@ -241,6 +243,8 @@ class WorldShell:
                     self.cond.wait_for(lambda: self.service_live or self.stop.is_set(),
                                        timeout=max(0.0, min(1.0, deadline - time.monotonic())))
                 if self.service_live:
+                    if fleet is not None:
+                        self._progress(fleet)
                     out = self._ask_service(batch)
                     if out is None:
                         self.stop.wait(0.1)  # a token up a moment before the queryable: bounded by deadline
@@ -311,7 +315,7 @@ class WorldShell:
             t0 = time.perf_counter()
             d = fleet.begin_tick()
             if d.requests:
-                fleet.service_replies(d.requests, self._service(d))
+                fleet.service_replies(d.requests, self._service(d, fleet))
             inline = self.opts.delivery == "tick"
             if not inline:
                 for (cx, cy), batch in d.batches.items():
