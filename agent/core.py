@@ -408,8 +408,7 @@ class AgentCore:
         cell = None
         if self.variant.bvc:
             nb = self._around(t, pose)
-            # the robots heard lately, however late their beacons: the timeout is of hearing, not of age
-            target = self.make_way.step(t, pose, self.neighbours.recent(t), nb, math.inf)
+            target = self.make_way.step(t, pose, self.neighbours.recent(t), nb)
             if target is not None:
                 cell = self._cell(pose, nb) if len(nb) else None
         if target is None:

@@ -110,6 +110,7 @@ def serve_agents(robots: list[int], agent_args: list[str], logs: Path, *, log=pr
     gc.freeze()  # what the children share stays shared: the collector no longer writes to these objects
     host = os.getpid()
     pids: dict[int, int] = {}
+    by_pid: dict[int, int] = {}
     codes: dict[int, int] = {}
     ready = os.pipe()
     os.set_blocking(ready[0], False)
@@ -121,7 +122,7 @@ def serve_agents(robots: list[int], agent_args: list[str], logs: Path, *, log=pr
             pid = os.fork()
             if pid == 0:
                 _child(robot, agent_args, logs, creds, host, ready)
-            pids[robot] = pid
+            pids[robot], by_pid[pid] = pid, robot
             setting_up.add(robot)
         select.select([ready[0]], [], [], 0.05)
         try:
@@ -139,9 +140,10 @@ def serve_agents(robots: list[int], agent_args: list[str], logs: Path, *, log=pr
                 break
             if pid == 0:
                 break
-            robot = next(r for r, p in pids.items() if p == pid)
+            robot = by_pid[pid]
             codes[robot] = os.waitstatus_to_exitcode(status)
             setting_up.discard(robot)
+    os.close(ready[0])
     os.close(ready[1])
     _write_json(logs / "agents.pids.json", {str(r): p for r, p in pids.items()})
     log(f"voronav agents: {len(pids)} robot processes forked (pids in {logs / 'agents.pids.json'})")
@@ -149,7 +151,6 @@ def serve_agents(robots: list[int], agent_args: list[str], logs: Path, *, log=pr
     from voronav.tools.signals import StopSignal
 
     stop = StopSignal().install().event
-    by_pid = {p: r for r, p in pids.items()}
     told_at: float | None = None
     while len(codes) < len(pids):
         if stop.is_set() and told_at is None:

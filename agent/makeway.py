@@ -131,13 +131,12 @@ class MakeWay:
         """Away from its goal (leaving, waiting at a spot, or on the way back)."""
         return self._leaving or self._route is not None
 
-    def step(self, t: float, pose: np.ndarray, beacons: Mapping[int, Beacon], nb: Neighbours,
-             timeout: float) -> np.ndarray | None:
+    def step(self, t: float, pose: np.ndarray, beacons: Mapping[int, Beacon], nb: Neighbours) -> np.ndarray | None:
         """This tick's target: None while parked; otherwise the point on the route to aim at (its own position
-        while it waits at a spot)."""
+        while it waits at a spot). ``beacons``: the newest of every robot that still counts
+        (:meth:`~voronav.agent.neighbours.NeighbourMemory.recent`; one that does not is out of hearing)."""
         p = self.params
-        asking = {rid: b for rid, b in beacons.items()
-                  if self.robot in b.waits_on and t - b.t <= timeout and b.status != STOPPED}
+        asking = {rid: b for rid, b in beacons.items() if self.robot in b.waits_on and b.status != STOPPED}
         self._asked = {rid: self._asked.get(rid, t) for rid in asking}
         ripe = [rid for rid in asking if t - self._asked[rid] >= p.patience]
         if ripe:
@@ -160,7 +159,7 @@ class MakeWay:
             else:
                 self._searched_at = t
                 self._ask_in_turn(xy, askers, nb)
-        elif self._leaving and t - self._last_asked >= p.hold and self._passed(beacons, t, timeout) and \
+        elif self._leaving and t - self._last_asked >= p.hold and self._passed(beacons) and \
                 (self._route is None or stalled):
             route = self._route_to_goal(xy, nb)
             if route is not None:
@@ -209,12 +208,12 @@ class MakeWay:
             return xy.copy()
         return route[self._route_i].copy()
 
-    def _passed(self, beacons: Mapping[int, Beacon], t: float, timeout: float) -> bool:
+    def _passed(self, beacons: Mapping[int, Beacon]) -> bool:
         """Every robot it made way for has gone (arrived, out of hearing) or keeps clear of the goal."""
         gx, gy = self.goal
         for rid in self._for:
             b = beacons.get(rid)
-            if b is None or t - b.t > timeout or b.status in (ARRIVED, STOPPED):
+            if b is None or b.status in (ARRIVED, STOPPED):
                 continue
             reach = self.radius + b.radius + self.params.margin
             if float(distance_to_polyline(np.array([gx]), np.array([gy]), beacon_path(b))[0]) < reach:

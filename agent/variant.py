@@ -32,7 +32,8 @@ class VariantFlags:
         layered = (Variant.INDEPENDENT, Variant.BVC, Variant.BVC_LAG, Variant.CONGESTION, Variant.FULL,
                    Variant.COMMIT)
         ablations = {Variant.COMMIT_NOKEEP: (False, True), Variant.COMMIT_NOPREDICT: (True, False)}
-        depth = layered.index(v) if v in layered else 5 if v in ablations else -1
+        base = Variant.COMMIT if v in ablations else v  # an ablation has every layer of commit
+        depth = layered.index(base) if base in layered else -1
         keep, predict = ablations.get(v, (True, True))
         return VariantFlags(name=v, bvc=depth >= 1, lag_aware=lag_aware and depth >= 2,
                             congestion=depth >= 3, corridors=depth >= 4, orca=v is Variant.ORCA,

@@ -155,6 +155,13 @@ def _agent_counts(text: str) -> list[int]:
     return counts
 
 
+def _all_of(values, allowed: tuple[str, ...], flag: str) -> None:
+    """VoronavError naming the first of ``values`` that is not one of ``allowed``."""
+    bad = [v for v in values if v not in allowed]
+    if bad:
+        raise VoronavError(f"{flag}: {bad[0]!r} is not one of {', '.join(allowed)}")
+
+
 def cmd_bench_runtime(args: argparse.Namespace) -> int:
     """``voronav bench runtime``: one fleet run per agent count; the table, JSON on the last line."""
     from voronav.tools.bench import bench_runtime, format_runtime
@@ -162,17 +169,11 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     def progress(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    bad = [d for d in args.delivery if d not in ("tick", "cells")]
-    if bad:
-        raise VoronavError(f"--delivery: {bad[0]!r} is not one of tick, cells")
-    bad = [h for h in args.agent_host if h not in ("auto", "fork", "spawn")]
-    if bad:
-        raise VoronavError(f"--agent-host: {bad[0]!r} is not one of auto, fork, spawn")
     from voronav.tools.orchestrator import ZENOH_THREADS
 
-    bad = [z for z in args.zenoh_threads if z not in ZENOH_THREADS]
-    if bad:
-        raise VoronavError(f"--zenoh-threads: {bad[0]!r} is not one of {', '.join(ZENOH_THREADS)}")
+    _all_of(args.delivery, ("tick", "cells"), "--delivery")
+    _all_of(args.agent_host, ("auto", "fork", "spawn"), "--agent-host")
+    _all_of(args.zenoh_threads, tuple(ZENOH_THREADS), "--zenoh-threads")
     result = bench_runtime(args.agents, mode=args.mode, time_limit=args.time_limit,
                            workdir=Path(args.keep) if args.keep else None, memory_floor_mb=args.memory_floor,
                            progress=progress, deliveries=args.delivery, hosts=args.agent_host,

@@ -222,7 +222,7 @@ class WorldShell:
             self.log(f"voronav world: reservation query failed: {zenoh_reason(exc)}")
         return None
 
-    def _service(self, d: Deliveries, fleet: FleetSim | None = None) -> ReplyBatch:
+    def _service(self, d: Deliveries, fleet: FleetSim) -> ReplyBatch:
         """The service's replies to this tick's requests. In lockstep a service that is down (its liveliness token
         gone, or no answer) is waited for, up to ``service_wait`` s, and asked again: the orchestrator restarts it
         from its journal, and a request it journaled before dying gets the same reply again (request ids make
@@ -243,8 +243,7 @@ class WorldShell:
                     self.cond.wait_for(lambda: self.service_live or self.stop.is_set(),
                                        timeout=max(0.0, min(1.0, deadline - time.monotonic())))
                 if self.service_live:
-                    if fleet is not None:
-                        self._progress(fleet)
+                    self._progress(fleet)
                     out = self._ask_service(batch)
                     if out is None:
                         self.stop.wait(0.1)  # a token up a moment before the queryable: bounded by deadline

@@ -50,9 +50,9 @@ def test_a_parked_robot_waits_for_patience_then_leaves_clear_of_the_askers_path_
     pose = np.array([0.0, 0.0, 0.0])
     aim = [x for k in range(1, 13) for x in (-2.0 + 0.5 * k, 0.0)]  # the asker's path: on along the corridor
     b = asker(-1.0, 0.0, aim=aim)
-    assert mw.step(0.0, pose, {1: b}, neighbours_of(b), 2.0) is None  # asked, not yet for long
-    assert mw.step(1.9, pose, {1: replace(b, t=1.9)}, neighbours_of(b), 2.0) is None
-    target = mw.step(2.0, pose, {1: replace(b, t=2.0)}, neighbours_of(b), 2.0)
+    assert mw.step(0.0, pose, {1: b}, neighbours_of(b)) is None  # asked, not yet for long
+    assert mw.step(1.9, pose, {1: replace(b, t=1.9)}, neighbours_of(b)) is None
+    target = mw.step(2.0, pose, {1: replace(b, t=2.0)}, neighbours_of(b))
     assert target is not None and mw.active and mw.times == 1
     route = mw._route
     end = route[-1]
@@ -65,17 +65,17 @@ def test_a_parked_robot_waits_for_patience_then_leaves_clear_of_the_askers_path_
     t = 2.0
     for p in route:
         t += 0.1
-        mw.step(t, np.array([p[0], p[1], 0.0]), {1: replace(b, t=t)}, neighbours_of(b), 2.0)
+        mw.step(t, np.array([p[0], p[1], 0.0]), {1: replace(b, t=t)}, neighbours_of(b))
     at_spot = np.array([end[0], end[1], 0.0])
-    assert np.allclose(mw.step(t + 0.1, at_spot, {}, Neighbours.empty(), 2.0), end)  # waits there (hold)
+    assert np.allclose(mw.step(t + 0.1, at_spot, {}, Neighbours.empty()), end)  # waits there (hold)
     # the asker has gone past the goal and on: after `hold` s without an ask, the way back ends at the goal
     passed = asker(3.0, 0.0, waits_on=(), aim=[x for k in range(1, 5) for x in (3.0 + 0.5 * k, 0.0)], t=t + 4)
-    back = mw.step(t + 4.0, at_spot, {1: passed}, Neighbours.empty(), 2.0)
+    back = mw.step(t + 4.0, at_spot, {1: passed}, Neighbours.empty())
     assert back is not None and np.allclose(mw._route[-1], goal)
     t += 4.0
     for p in mw._route:
         t += 0.1
-        out = mw.step(t, np.array([p[0], p[1], 0.0]), {}, Neighbours.empty(), 2.0)
+        out = mw.step(t, np.array([p[0], p[1], 0.0]), {}, Neighbours.empty())
     assert out is None and not mw.active  # parked again
 
 
@@ -84,16 +84,16 @@ def test_a_parked_robot_does_not_go_back_while_the_askers_path_still_runs_over_i
     aim = [x for k in range(1, 13) for x in (-2.0 + 0.5 * k, 0.0)]
     b = asker(-1.0, 0.0, aim=aim)
     for k in range(21):
-        mw.step(0.1 * k, np.zeros(3), {1: replace(b, t=0.1 * k)}, neighbours_of(b), 2.0)
+        mw.step(0.1 * k, np.zeros(3), {1: replace(b, t=0.1 * k)}, neighbours_of(b))
     route = mw._route
     for p in route:  # at the spot
-        mw.step(2.1, np.array([p[0], p[1], 0.0]), {}, Neighbours.empty(), 2.0)
+        mw.step(2.1, np.array([p[0], p[1], 0.0]), {}, Neighbours.empty())
     spot = np.array([route[-1][0], route[-1][1], 0.0])
     # no longer asking (blocked by someone else now), long past `hold`, but its path still runs over the goal
     still = replace(b, waits_on=[], t=20.0)
-    assert np.allclose(mw.step(20.0, spot, {1: still}, neighbours_of(still), 2.0), spot[:2]) and mw.active
+    assert np.allclose(mw.step(20.0, spot, {1: still}, neighbours_of(still)), spot[:2]) and mw.active
     # out of hearing: it goes back
-    assert mw.step(21.0, spot, {}, Neighbours.empty(), 2.0) is not None and np.allclose(mw._route[-1], (0, 0))
+    assert mw.step(21.0, spot, {}, Neighbours.empty()) is not None and np.allclose(mw._route[-1], (0, 0))
 
 
 def test_a_parked_robot_not_asked_stays():
@@ -103,7 +103,7 @@ def test_a_parked_robot_not_asked_stays():
     for k in range(40):
         t = 0.1 * k
         assert mw.step(t, np.zeros(3), {1: replace(other, t=t), 2: replace(parked, t=t)},
-                       neighbours_of(other, parked), 2.0) is None
+                       neighbours_of(other, parked)) is None
     assert not mw.active and mw.times == 0
 
 
@@ -116,12 +116,12 @@ def test_a_parked_robot_boxed_in_by_another_asks_it_in_turn():
     second = asker(1.5, 0.0, robot=2, waits_on=(), status=ARRIVED)  # parked further along the corridor
     for k in range(21):
         t = 0.1 * k
-        out = mw.step(t, np.zeros(3), {1: replace(b, t=t), 2: replace(second, t=t)}, neighbours_of(b, second), 2.0)
+        out = mw.step(t, np.zeros(3), {1: replace(b, t=t), 2: replace(second, t=t)}, neighbours_of(b, second))
     assert out is None and not mw.active and mw.asks == (2,)
     way = np.asarray(mw.ask_aim).reshape(-1, 2)
     assert len(way) >= 2 and np.all(way[:, 0] > 0.0)  # on along the corridor, through the second robot
     gone = asker(6.0, 2.0, robot=2, waits_on=(), status=MAKING_WAY, t=3.2)  # it made way
-    out = mw.step(3.2, np.zeros(3), {1: replace(b, t=3.2), 2: gone}, neighbours_of(b, gone), 2.0)
+    out = mw.step(3.2, np.zeros(3), {1: replace(b, t=3.2), 2: gone}, neighbours_of(b, gone))
     assert out is not None and mw.active and mw.asks == ()
 
 
