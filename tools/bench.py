@@ -1,4 +1,5 @@
-"""Benchmarks that print figures (never timed tests): ``voronav bench planner``, ``voronav bench runtime``."""
+"""Benchmarks that print figures (never timed tests): ``voronav bench planner``, ``voronav bench runtime``,
+``voronav bench inprocess``."""
 
 from __future__ import annotations
 
@@ -194,6 +195,7 @@ def format_planner(result: dict) -> str:
 RUNTIME_COUNTS = (10, 30, 60, 200)
 ENV1_MAX_AGENTS = 60  # env1 holds up to 60 agents at 2 m spacing; more run in the warehouse
 RUNTIME_SPACING = 2.0
+INPROCESS_TARGETS = {"cpu_agents": 200, "cpu_ms": 1.0, "complete_agents": 1000, "complete_sim_s": 60.0}
 RUNTIME_TARGETS = {"realtime_agents": 60, "speed_agents": 200, "speed_wall_per_sim": 2.0, "live_s": 60.0,
                    "complete_agents": 500, "pss_mb": 30.0}
 
@@ -438,4 +440,95 @@ def format_runtime(result: dict) -> str:
         lines.append(f"{mark} {label}: {detail}")
     if result.get("workdir"):
         lines.append(f"recordings and logs kept in {result['workdir']}")
+    return "\n".join(lines)
+
+
+# ============================================================================================ in-process
+def _inprocess_row(count: int, time_limit: float | None) -> dict:
+    """One in-process run of ``count`` agents (in a process of its own: its peak RSS is this run's)."""
+    from voronav.tools.inprocess import Timing, run_inprocess
+
+    sc = runtime_scenario(count, time_limit=time_limit)
+    timing = Timing()
+    w0 = time.perf_counter()
+    res = run_inprocess(sc, timing=timing)
+    wall = time.perf_counter() - w0
+    m = res.metrics
+    sim = float(res.times[-1]) if len(res.times) else 0.0
+    per = (lambda s: 1e3 * s / timing.robot_ticks) if timing.robot_ticks else (lambda s: None)  # noqa: E731
+    return {"agents": count, "env": sc.name, "sim_s": sim, "wall_s": wall, "setup_s": timing.setup_s,
+            "wall_per_sim": (wall / sim) if sim else None,
+            "steady_wall_per_sim": ((wall - timing.setup_s) / sim) if sim else None,
+            "robot_cpu_ms": per(timing.robots_s), "world_cpu_ms": per(timing.world_s),
+            "cpu_ms": per(timing.robots_s + timing.world_s), "robot_ticks": timing.robot_ticks,
+            "peak_rss_mb": _peak_rss_mb(), "success_rate": m.success_rate, "arrived": m.arrived,
+            "collided": m.collided, "end_reason": str(res.end_reason) if res.end_reason is not None else None,
+            "time_limit": sc.time_limit}
+
+
+def bench_inprocess(counts: list[int] | tuple[int, ...] = (200, 1000), *, time_limit: float | None = 60.0,
+                    progress=None) -> dict:
+    """Every robot's core, the world and the reservation table stepped in one process, once per agent count
+    (the runtime benchmark's scenarios: env1 up to 60 agents, else the warehouse), each count in a fresh process
+    one after the other. CPU per robot-tick is process CPU over the run's ticks (set-up apart): the robots'
+    own, and the rest (channels, table, world)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    say = progress or (lambda msg: None)
+    rows = []
+    t0 = time.perf_counter()
+    for k, n in enumerate(counts):
+        say(f"[{k + 1}/{len(counts)}] {n} agents in-process, time limit "
+            f"{'the scenario' + chr(39) + 's' if time_limit is None else format(time_limit, 'g') + ' s'}")
+        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+            row = pool.submit(_inprocess_row, n, time_limit).result()
+        say(f"    {n} agents: {row['sim_s']:.1f} sim s in {row['wall_s']:.0f} s wall "
+            f"({row['cpu_ms']:.2f} ms CPU per robot-tick), SR {row['success_rate']:.2f}")
+        rows.append(row)
+    return {"counts": list(counts), "rows": rows, "targets": dict(INPROCESS_TARGETS),
+            "bench_wall_s": time.perf_counter() - t0, "cpus": os.cpu_count()}
+
+
+def inprocess_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
+    """(target, met or None when not measured, detail) for the in-process targets."""
+    t = result.get("targets", INPROCESS_TARGETS)
+    by_n = {r["agents"]: r for r in result["rows"]}
+    out: list[tuple[str, bool | None, str]] = []
+    r = by_n.get(t["cpu_agents"])
+    label = f"{t['cpu_agents']} agents: <= {t['cpu_ms']:g} ms CPU per robot-tick"
+    out.append((label, None, "not measured") if r is None or r.get("cpu_ms") is None else
+               (label, r["cpu_ms"] <= t["cpu_ms"], f"{r['cpu_ms']:.3f} ms (robots {r['robot_cpu_ms']:.3f}, "
+                                                   f"the rest {r['world_cpu_ms']:.3f})"))
+    r = by_n.get(t["complete_agents"])
+    label = f"{t['complete_agents']} agents complete {t['complete_sim_s']:g} sim s"
+    out.append((label, None, "not measured") if r is None else
+               (label, r["sim_s"] >= t["complete_sim_s"] - 1e-6 or r.get("end_reason") == "all arrived",
+                f"{r['sim_s']:.1f} sim s ({r.get('end_reason')}), {r['wall_s']:.0f} s wall, "
+                f"peak RSS {r['peak_rss_mb']:.0f} MB"))
+    return out
+
+
+def format_inprocess(result: dict) -> str:
+    """Human-readable table of the in-process benchmark, with the targets."""
+    def f(v, spec: str = ".1f") -> str:
+        return "-" if v is None else format(v, spec)
+
+    lines = [f"in-process benchmark: every core in one process, {result.get('cpus') or '?'} CPUs, bench wall "
+             f"{f(result.get('bench_wall_s'), '.0f')} s",
+             f"{'agents':>6} {'env':<10} {'sim s':>6} {'wall s':>7} {'setup s':>7} {'w/sim':>6} {'steady':>6} "
+             f"{'CPU ms':>6} {'robots':>6} {'rest':>6} {'RSS MB':>7} {'success':>7} {'coll':>4}  end"]
+    for r in result["rows"]:
+        lines.append(f"{r['agents']:>6} {r['env']:<10} {f(r['sim_s']):>6} {f(r['wall_s']):>7} {f(r['setup_s']):>7} "
+                     f"{f(r['wall_per_sim'], '.2f'):>6} {f(r['steady_wall_per_sim'], '.2f'):>6} "
+                     f"{f(r['cpu_ms'], '.3f'):>6} {f(r['robot_cpu_ms'], '.3f'):>6} {f(r['world_cpu_ms'], '.3f'):>6} "
+                     f"{f(r['peak_rss_mb'], '.0f'):>7} {f(r['success_rate'], '.2f'):>7} {r['collided']:>4}  "
+                     f"{r['end_reason']}")
+    lines.append("  CPU ms: process CPU per robot-tick over the run's ticks (robots: their cores; rest: channels, "
+                 "reservation table, world); setup s: CPU before the first tick (lattice, corridors, goal fields);")
+    lines.append("  steady: wall s per sim s without the set-up; RSS: the run's process, peak")
+    lines.append("targets:")
+    for label, met, detail in inprocess_verdicts(result):
+        mark = "  -- " if met is None else ("  ok " if met else "  MISS")
+        lines.append(f"{mark} {label}: {detail}")
     return "\n".join(lines)

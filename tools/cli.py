@@ -184,6 +184,18 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     return EXIT_MADE if all(r["ok"] for r in result["rows"]) else EXIT_NOT_MADE
 
 
+def cmd_bench_inprocess(args: argparse.Namespace) -> int:
+    """``voronav bench inprocess``: one in-process run per agent count; the table, JSON on the last line."""
+    from voronav.tools.bench import bench_inprocess, format_inprocess
+
+    result = bench_inprocess(args.agents, time_limit=args.time_limit,
+                             progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    print(format_inprocess(result))
+    if args.json:
+        print(json.dumps(result))
+    return EXIT_MADE
+
+
 def _num(v, fmt: str) -> str:
     """A number for the summary, or "-" when the run has none (e.g. no robot ever answered a tick)."""
     return "-" if v is None else format(v, fmt)
@@ -889,6 +901,14 @@ def build_parser() -> argparse.ArgumentParser:
                    "machine's available memory falls below this (default 1024; 0: never)")
     p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p.set_defaults(func=cmd_bench_runtime)
+    p = bench.add_parser("inprocess", help="every core in one process: CPU per robot-tick, set-up, memory")
+    p.add_argument("--agents", type=_agent_counts, default=[200, 1000], metavar="N,N,...",
+                   help="agent counts, comma-separated (default 200,1000; up to 60 on env1, more on the "
+                        "warehouse; rows 2 m apart)")
+    p.add_argument("--time-limit", type=_positive_float, default=60.0, metavar="S",
+                   help="sim s per run (default 60)")
+    p.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
+    p.set_defaults(func=cmd_bench_inprocess)
     add_maps_parser(bench)
     _with_exit_codes(parser)
     return parser

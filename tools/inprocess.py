@@ -50,14 +50,30 @@ class RunResult:
     end_reason: EndReason | None = None
 
 
+@dataclass
+class Timing:
+    """Where an in-process run's CPU went (process CPU seconds): setting up (lattice, corridors, every robot's
+    core and goal field), the robots' ticks, and the rest of each tick (channels, reservation table, world)."""
+
+    setup_s: float = 0.0
+    robots_s: float = 0.0
+    world_s: float = 0.0
+    robot_ticks: int = 0
+    ticks: int = 0
+
+
 def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=None, stop_on_deadlock: bool = True,
                   stall_window: float = STALL_WINDOW, config: AgentConfig | None = None,
-                  sink: Sink | None = None, should_stop: Callable[[], bool] | None = None) -> RunResult:
+                  sink: Sink | None = None, should_stop: Callable[[], bool] | None = None,
+                  timing: Timing | None = None) -> RunResult:
     """Run a scenario with every core in this process; ``progress(t, arrived, collided)`` is called once per
     simulated second when given; ``sink`` records the run (e.g. an MCAP recorder). When ``should_stop()``
     turns true (Ctrl-C) the run ends after the current tick with end reason "interrupted" and its metrics so
-    far."""
+    far. ``timing``, when given, is filled with where the CPU went."""
     wall0 = time.perf_counter()
+    cpu = time.process_time
+    timing = timing if timing is not None else Timing()
+    c0 = cpu()
     cfg = config or AgentConfig.from_scenario(scenario, variant)
     lattice = scenario_lattice(scenario)
     check_reachable(scenario, lattice)
@@ -72,6 +88,9 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     table = ReservationTable([c.id for c in corridors])
     times = [0.0]
     poses = [fleet.state.poses]
+    c1 = cpu()
+    timing.setup_s += c1 - c0
+    robots = 0.0
     while not fleet.done:
         if should_stop is not None and should_stop():
             fleet.end_reason = EndReason.INTERRUPTED
@@ -80,13 +99,20 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
         if d.requests:
             fleet.service_replies(d.requests, handle_batch(table, RequestBatch(d.t, d.requests)))
         steps: dict[int, StepReply] = {}
+        c2 = cpu()
         for rid in fleet.live_robots():
             steps[rid] = steppers[rid].step(fleet.tick_for(rid, d), d.beacons.get(rid, []))
+        c3 = cpu()
+        robots += c3 - c2
+        timing.robot_ticks += len(steps)
+        timing.ticks += 1
         fleet.end_tick(steps)
         times.append(fleet.state.t)
         poses.append(fleet.state.poses)
         if progress is not None and (fleet.k % fleet.per_second == 0 or fleet.done):
             progress(fleet.state.t, int(fleet.state.arrived.sum()), int(fleet.state.collided.sum()))
+    timing.robots_s += robots
+    timing.world_s += cpu() - c1 - robots
     metrics = fleet.finish(time.perf_counter() - wall0)
     state = fleet.state
     return RunResult(scenario, cfg.variant, metrics, np.asarray(times), np.stack(poses), fleet.ids,

@@ -53,3 +53,20 @@ def test_format_runtime_targets() -> None:
                                       _row(500, "warehouse-x2")], "targets": dict(RUNTIME_TARGETS)})
     assert [met for _, met, _ in fast][1:3] == [False, True]  # too slow to come up; 500 completed
     assert "--  60 agents" in format_runtime({"rows": [_row(10, "env1")], "mode": "lockstep"})
+
+
+def test_the_inprocess_bench_measures_a_small_run_in_a_process_of_its_own() -> None:
+    from voronav.tools.bench import bench_inprocess, format_inprocess, inprocess_verdicts
+
+    result = bench_inprocess([4], time_limit=2.0)
+    (row,) = result["rows"]
+    assert row["agents"] == 4 and row["env"] == "env1" and row["sim_s"] == 2.0
+    assert row["robot_ticks"] == 4 * 20 and row["setup_s"] > 0 and row["peak_rss_mb"] > 50
+    assert row["cpu_ms"] > 0 and abs(row["robot_cpu_ms"] + row["world_cpu_ms"] - row["cpu_ms"]) < 1e-9
+    text = format_inprocess(result)
+    line = next(ln for ln in text.splitlines() if ln.split()[:2] == ["4", "env1"])
+    assert f"{row['cpu_ms']:.3f}" in line and "time limit" in line
+    assert [met for _, met, _ in inprocess_verdicts(result)] == [None, None]  # 200 and 1000 not measured
+    fake = dict(result, rows=[dict(row, agents=200, cpu_ms=0.9, robot_cpu_ms=0.8, world_cpu_ms=0.1),
+                              dict(row, agents=1000, sim_s=41.0, end_reason="interrupted")])
+    assert [met for _, met, _ in inprocess_verdicts(fake)] == [True, False]
