@@ -221,17 +221,21 @@ def max_step_inside(cell: HalfPlanes, p: Sequence[float] | np.ndarray, direction
     return float(min(max_dist, np.min(slack[ahead] / rate[ahead])))
 
 
-def furthest_inside_along_path(cell: HalfPlanes, xs: np.ndarray, ys: np.ndarray, start_index: int) -> int:
+def furthest_inside_along_path(cell: HalfPlanes, xs: np.ndarray, ys: np.ndarray, start_index: int,
+                               stop_index: int | None = None) -> int:
     """Algorithm 1's advance: the last index i such that samples start_index..i all lie in the cell, or
-    start_index itself when that sample is already outside (the robot must not advance)."""
+    start_index itself when that sample is already outside (the robot must not advance). With ``stop_index``
+    only the samples up to it are looked at: the answer is the same whenever it is below ``stop_index``, and
+    ``stop_index`` (or more) otherwise (a caller that takes the smaller of the two needs no more)."""
     xs = np.asarray(xs, dtype=np.float64)
     ys = np.asarray(ys, dtype=np.float64)
     n = xs.shape[0]
     if n == 0:
         raise ValueError("empty path")
     start = int(np.clip(start_index, 0, n - 1))
-    inside = np.atleast_1d(cell.contains(np.stack([xs[start:], ys[start:]], axis=1)))
+    end = n if stop_index is None else min(n, max(int(stop_index), start) + 1)
+    inside = np.atleast_1d(cell.contains(np.stack([xs[start:end], ys[start:end]], axis=1)))
     outside = np.flatnonzero(~inside)
     if outside.size == 0:
-        return n - 1
+        return end - 1 if end < n else n - 1
     return start + max(int(outside[0]) - 1, 0)

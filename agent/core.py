@@ -327,7 +327,7 @@ class AgentCore:
         or its path runs through one (there was no way round it) within ``ask_ahead`` m; named in the next
         beacons (asking them to make way), until neither has held for ``ask_hold`` s."""
         p = self.cfg.make_way
-        parked = np.isin(nb.status, (ARRIVED, MAKING_WAY)) if len(nb) else np.zeros(0, bool)
+        parked = nb.of_status(ARRIVED, MAKING_WAY)
         on: set[int] = set()
         if parked.any():
             ids = nb.ids[parked]
@@ -623,7 +623,7 @@ class AgentCore:
         def clearance(x: float, y: float) -> float:
             # the raster answers far from obstacles; close to them, where its error of about a cell matters
             # (a robot squeezing round a corridor's corner), the exact distance does
-            c = float(grid.lookup(x, y))
+            c = grid.at(x, y)
             return (c if c > near else float(world.distance_to_obstacles(x, y))) - margin
         return clearance
 

@@ -59,10 +59,16 @@ class MakeWayParams:
 def aim_points(x: np.ndarray, y: np.ndarray, progress: int, params: MakeWayParams) -> list[float]:
     """The path ahead of sample ``progress`` as flattened (x, y) pairs, one every ``aim_step`` m of arc over
     ``aim_length`` m, ending at the path's last sample when it is nearer (what ``Beacon.aim`` carries)."""
-    xs, ys = np.asarray(x[progress:], float), np.asarray(y[progress:], float)
-    if xs.size == 0:
-        return []
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    window = 512  # samples looked at: doubled until they span aim_length or reach the end (cumsum is a prefix sum,
+    while True:  # so the arc over the window is the arc over the whole rest, as far as it goes)
+        xs, ys = x[progress:progress + window], y[progress:progress + window]
+        if xs.size == 0:
+            return []
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+        if arc[-1] > params.aim_length + params.aim_step or progress + window >= x.size:
+            break
+        window *= 2
     marks = np.arange(params.aim_step, params.aim_length + 1e-9, params.aim_step)
     idx = np.searchsorted(arc, marks[marks <= arc[-1]])
     idx = np.unique(np.append(idx, xs.size - 1) if arc[-1] < params.aim_length else idx)
@@ -174,7 +180,7 @@ class MakeWay:
     def _ask_in_turn(self, xy: np.ndarray, askers: list[Beacon], nb: Neighbours) -> None:
         """No spot: if one is there but for parked robots in the way, ask those to make way (see Chains)."""
         p = self.params
-        parked = np.isin(nb.status, (ARRIVED, MAKING_WAY)) if len(nb) else np.zeros(0, bool)
+        parked = nb.of_status(ARRIVED, MAKING_WAY)
         self.asks, self.ask_aim = (), []
         if not parked.any():
             return

@@ -165,10 +165,10 @@ class Navigator:
         for succ, total in zip(targets, costs):
             seq = [int(s0)] + self.planner.state_sequence(int(succ), self.field,
                                                           max_steps=self.params.candidate_steps)
-            cand = self.planner.path_from_states(seq)
-            if closed and any(shapely.contains_xy(poly, cand.x, cand.y).any() for poly in closed):
+            cx, cy, ct = self.planner.timed_xy_from_states(seq)
+            if closed and any(shapely.contains_xy(poly, cx, cy).any() for poly in closed):
                 total = math.inf
-            cand_xy.append(positions_at(taus, cand.t, cand.x, cand.y))
+            cand_xy.append(positions_at(taus, ct, cx, cy))
             totals.append(float(total))
         terms = congestion_terms(np.stack(cand_xy), np.asarray(totals), self.radius, nb, self.congestion)
         self.last_costs = terms

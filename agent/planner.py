@@ -321,32 +321,50 @@ class Planner:
             seq.append(int(nxt[seq[-1]]))
         return seq
 
-    def path_from_states(self, states: list[int]) -> Path:
-        """The dense timed path along a sequence of lattice states joined by edges."""
+    def _pieces_of(self, states: list[int]) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
+        """The states as an array, their poses, and the primitive piece of each edge between them."""
         lat = self.lattice
         seq = np.asarray(states, np.int64)
         poses0 = lat.state_pose(seq)
         ix, iy, k = lat.state_cell(seq)
         keys = zip(k[:-1].tolist(), np.diff(ix).tolist(), np.diff(iy).tolist(), k[1:].tolist())
         try:
-            pieces = [self._pieces[key] for key in keys]
+            return seq, poses0, [self._pieces[key] for key in keys]
         except KeyError as exc:
             raise PlanningError(f"states {states} are not joined by lattice edges: no primitive {exc}") from None
-        if not pieces:
-            return Path(seq, poses0[:, 0].copy(), poses0[:, 1].copy(), poses0[:, 2].copy(), np.zeros(1),
-                        np.zeros(1))
+
+    @staticmethod
+    def _timed_xy(poses0: np.ndarray, pieces: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, t, counts) of the dense path through ``pieces`` (at least one) from ``poses0``."""
         counts = np.fromiter((pc[0].shape[0] for pc in pieces), np.int64, len(pieces))
         seg = np.concatenate([pc[0] for pc in pieces])
-        s_rel = np.concatenate([pc[1] for pc in pieces])
         t_rel = np.concatenate([pc[2] for pc in pieces])
-        lengths = np.fromiter((pc[3] for pc in pieces), np.float64, len(pieces))
         costs = np.fromiter((pc[4] for pc in pieces), np.float64, len(pieces))
-        s_off = np.repeat(np.concatenate([[0.0], np.cumsum(lengths)[:-1]]), counts)
         t_off = np.repeat(np.concatenate([[0.0], np.cumsum(costs)[:-1]]), counts)
         x = np.concatenate([poses0[:1, 0], np.repeat(poses0[:-1, 0], counts) + seg[:, 0]])
         y = np.concatenate([poses0[:1, 1], np.repeat(poses0[:-1, 1], counts) + seg[:, 1]])
-        theta = np.unwrap(np.concatenate([poses0[:1, 2], seg[:, 2]]))
-        return Path(seq, x, y, theta, np.concatenate([[0.0], s_off + s_rel]), np.concatenate([[0.0], t_off + t_rel]))
+        return x, y, np.concatenate([[0.0], t_off + t_rel]), counts
+
+    def path_from_states(self, states: list[int]) -> Path:
+        """The dense timed path along a sequence of lattice states joined by edges."""
+        seq, poses0, pieces = self._pieces_of(states)
+        if not pieces:
+            return Path(seq, poses0[:, 0].copy(), poses0[:, 1].copy(), poses0[:, 2].copy(), np.zeros(1),
+                        np.zeros(1))
+        x, y, t, counts = self._timed_xy(poses0, pieces)
+        s_rel = np.concatenate([pc[1] for pc in pieces])
+        lengths = np.fromiter((pc[3] for pc in pieces), np.float64, len(pieces))
+        s_off = np.repeat(np.concatenate([[0.0], np.cumsum(lengths)[:-1]]), counts)
+        theta = np.unwrap(np.concatenate([poses0[:1, 2], np.concatenate([pc[0][:, 2] for pc in pieces])]))
+        return Path(seq, x, y, theta, np.concatenate([[0.0], s_off + s_rel]), t)
+
+    def timed_xy_from_states(self, states: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, t) of :meth:`path_from_states`'s path, the same values, without its headings and arc length
+        (what scoring a candidate needs)."""
+        seq, poses0, pieces = self._pieces_of(states)
+        if not pieces:
+            return poses0[:, 0].copy(), poses0[:, 1].copy(), np.zeros(1)
+        return self._timed_xy(poses0, pieces)[:3]
 
     def _build_pieces(self) -> dict[tuple[int, int, int, int], tuple]:
         """Per (start heading, dx, dy, end heading): the cheapest primitive's samples after its first, their arc

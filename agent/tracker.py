@@ -90,7 +90,7 @@ class PathTracker:
         if stop_index is not None and max(stop_index, self.progress) < last:
             last, why = max(stop_index, self.progress), Limit.STOP
         if cell is not None:
-            inside = furthest_inside_along_path(cell, path.x, path.y, self.progress)
+            inside = furthest_inside_along_path(cell, path.x, path.y, self.progress, last)
             if inside < last:
                 last, why = inside, Limit.CELL
         return last, why

@@ -8,6 +8,7 @@ centre at ``(xmin + (j + 0.5) res, ymin + (i + 0.5) res)``. Everything outside t
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -66,6 +67,26 @@ class ClearanceGrid:
         val = (c[i0, j0] * (1 - tx) * (1 - ty) + c[i0, j1] * tx * (1 - ty)
                + c[i1, j0] * (1 - tx) * ty + c[i1, j1] * tx * ty)
         return np.where(outside, 0.0, val)
+
+    def at(self, x: float, y: float) -> float:
+        """:meth:`lookup` at one point, as a float: the same arithmetic in the same order (the same value to the
+        last bit), without building arrays (the controller asks it a few times per robot and tick)."""
+        ny, nx = self.shape
+        fx = (float(x) - self.origin[0]) / self.resolution - 0.5
+        fy = (float(y) - self.origin[1]) / self.resolution - 0.5
+        if fx < -0.5 or fy < -0.5 or fx > nx - 0.5 or fy > ny - 0.5:
+            return 0.0
+        fx = min(max(fx, 0.0), nx - 1.0)
+        fy = min(max(fy, 0.0), ny - 1.0)
+        j0 = min(math.floor(fx), nx - 2 if nx > 1 else 0)
+        i0 = min(math.floor(fy), ny - 2 if ny > 1 else 0)
+        j1 = min(j0 + 1, nx - 1)
+        i1 = min(i0 + 1, ny - 1)
+        tx = fx - j0
+        ty = fy - i0
+        c = self.clearance.item
+        return (c(i0, j0) * (1 - tx) * (1 - ty) + c(i0, j1) * tx * (1 - ty)
+                + c(i1, j0) * (1 - tx) * ty + c(i1, j1) * tx * ty)
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from voronav.agent.core import AgentConfig
 from voronav.agent.makeway import MakeWay, MakeWayParams, aim_points, distance_to_polyline
@@ -42,6 +44,28 @@ def test_aim_points_are_the_path_ahead_every_step():
     assert np.allclose(pts[:, 0], 2.0 + 0.5 * np.arange(1, 13)) and np.allclose(pts[:, 1], 0.0)
     short = np.asarray(aim_points(x, np.zeros_like(x), 180, MakeWayParams())).reshape(-1, 2)  # 1 m left
     assert np.allclose(short[:, 0], [9.5, 10.0])
+
+
+@settings(max_examples=200)
+@given(st.integers(1, 3000), st.floats(0.0, 0.2), st.integers(0, 3000), st.integers(0, 2**31 - 1))
+def test_aim_points_look_at_the_path_ahead_only_and_give_what_the_whole_path_gives(n, step, progress, seed):
+    """aim_points only takes the samples it needs (a window doubled until it spans aim_length); the points are
+    those of the arc over the whole rest of the path, to the last bit, on long paths, short ones and paths with
+    repeated samples (turns on the spot)."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(0.0, step, n) * (rng.random(n) > 0.1)
+    heading = np.cumsum(rng.normal(0.0, 0.1, n))
+    x, y = np.cumsum(d * np.cos(heading)), np.cumsum(d * np.sin(heading))
+    p = MakeWayParams()
+    xs, ys = x[progress:], y[progress:]
+    if xs.size == 0:
+        assert aim_points(x, y, progress, p) == []
+        return
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+    marks = np.arange(p.aim_step, p.aim_length + 1e-9, p.aim_step)
+    idx = np.searchsorted(arc, marks[marks <= arc[-1]])
+    idx = np.unique(np.append(idx, xs.size - 1) if arc[-1] < p.aim_length else idx)
+    assert aim_points(x, y, progress, p) == np.round(np.column_stack([xs[idx], ys[idx]]), 3).ravel().tolist()
 
 
 def test_a_parked_robot_waits_for_patience_then_leaves_clear_of_the_askers_path_and_comes_back():

@@ -52,6 +52,20 @@ def test_bellman_successor_costs(env1_lattice):
             assert via.duration == pytest.approx(costs.max())
 
 
+def test_a_candidates_timed_positions_are_its_paths_to_the_last_bit(env1_lattice):
+    """Congestion replanning scores candidates by their (x, y, t) alone (timed_xy_from_states): exactly the
+    path's values, for sequences of every length down to a single state."""
+    planner = Planner(env1_lattice)
+    ctg = planner.cost_to_go((12.0, 2.0))
+    rng = np.random.default_rng(2)
+    finite = np.flatnonzero(np.isfinite(ctg.cost))
+    for s in rng.choice(finite, 200, replace=False):
+        seq = planner.state_sequence(int(s), ctg, max_steps=int(rng.integers(0, 20)))
+        path = planner.path_from_states(seq)
+        x, y, t = planner.timed_xy_from_states(seq)
+        assert np.array_equal(x, path.x) and np.array_equal(y, path.y) and np.array_equal(t, path.t)
+
+
 def test_blocked_corridors_reroute_and_can_disconnect(env1_lattice):
     world = builtin_map("env1")
     corridors = detect_corridors(world, R)

@@ -42,6 +42,18 @@ def test_raster_clearance_matches_known_answers(res):
     assert np.all(np.abs(grid.lookup(px, py) - exact) <= 1.5 * res)
 
 
+@settings(max_examples=300)
+@given(st.floats(-1.0, 11.0), st.floats(-1.0, 11.0), st.sampled_from([0.05, 0.1, 0.25]))
+def test_the_one_point_lookup_is_the_array_lookup_to_the_last_bit(x, y, res):
+    """``at`` is what the controller asks several times a tick; it must give exactly ``lookup``'s value (runs
+    are compared bit for bit across code versions), inside, on the edges and outside the grid."""
+    grid = WorldMap((0.0, 0.0, 10.0, 10.0), (box(4, 4, 6, 6), Point(2, 7).buffer(0.7))).rasterize(res)
+    assert grid.at(x, y) == float(grid.lookup(x, y))
+    cx, cy = grid.origin[0] + 0.5 * res, grid.origin[1] + 0.5 * res  # a cell centre and the grid's corner
+    for px, py in ((cx, cy), grid.origin, (10.0, 10.0), (x, 10.0 + 0.5 * res)):
+        assert grid.at(px, py) == float(grid.lookup(px, py))
+
+
 def test_collision_queries(square_room):
     assert square_room.point_in_collision(5.0, 5.0)
     assert square_room.point_in_collision(-0.1, 5.0)
