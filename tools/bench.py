@@ -481,10 +481,17 @@ def bench_inprocess(counts: list[int] | tuple[int, ...] = (200, 1000), *, time_l
     for k, n in enumerate(counts):
         say(f"[{k + 1}/{len(counts)}] {n} agents in-process, time limit "
             f"{'the scenario' + chr(39) + 's' if time_limit is None else format(time_limit, 'g') + ' s'}")
-        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
-            row = pool.submit(_inprocess_row, n, time_limit).result()
-        say(f"    {n} agents: {row['sim_s']:.1f} sim s in {row['wall_s']:.0f} s wall "
-            f"({row['cpu_ms']:.2f} ms CPU per robot-tick), SR {row['success_rate']:.2f}")
+        w0 = time.perf_counter()
+        try:
+            with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+                row = pool.submit(_inprocess_row, n, time_limit).result()
+        except (MemoryError, OSError, RuntimeError) as exc:  # the run's process ran out of memory or died
+            row = {"agents": n, "env": runtime_scenario(n).name, "error": f"{type(exc).__name__}: {exc}",
+                   "wall_s": time.perf_counter() - w0}
+            say(f"    {n} agents: FAILED after {row['wall_s']:.0f} s ({row['error']})")
+        else:
+            say(f"    {n} agents: {row['sim_s']:.1f} sim s in {row['wall_s']:.0f} s wall "
+                f"({row['cpu_ms']:.2f} ms CPU per robot-tick), SR {row['success_rate']:.2f}")
         rows.append(row)
     return {"counts": list(counts), "rows": rows, "targets": dict(INPROCESS_TARGETS),
             "bench_wall_s": time.perf_counter() - t0, "cpus": os.cpu_count()}
@@ -497,12 +504,12 @@ def inprocess_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
     out: list[tuple[str, bool | None, str]] = []
     r = by_n.get(t["cpu_agents"])
     label = f"{t['cpu_agents']} agents: <= {t['cpu_ms']:g} ms CPU per robot-tick"
-    out.append((label, None, "not measured") if r is None or r.get("cpu_ms") is None else
+    out.append((label, None, "not measured") if r is None else (label, False, r["error"]) if r.get("error") else
                (label, r["cpu_ms"] <= t["cpu_ms"], f"{r['cpu_ms']:.3f} ms (robots {r['robot_cpu_ms']:.3f}, "
                                                    f"the rest {r['world_cpu_ms']:.3f})"))
     r = by_n.get(t["complete_agents"])
     label = f"{t['complete_agents']} agents complete {t['complete_sim_s']:g} sim s"
-    out.append((label, None, "not measured") if r is None else
+    out.append((label, None, "not measured") if r is None else (label, False, r["error"]) if r.get("error") else
                (label, r["sim_s"] >= t["complete_sim_s"] - 1e-6 or r.get("end_reason") == "all arrived",
                 f"{r['sim_s']:.1f} sim s ({r.get('end_reason')}), {r['wall_s']:.0f} s wall, "
                 f"peak RSS {r['peak_rss_mb']:.0f} MB"))
@@ -519,6 +526,9 @@ def format_inprocess(result: dict) -> str:
              f"{'agents':>6} {'env':<10} {'sim s':>6} {'wall s':>7} {'setup s':>7} {'w/sim':>6} {'steady':>6} "
              f"{'CPU ms':>6} {'robots':>6} {'rest':>6} {'RSS MB':>7} {'success':>7} {'coll':>4}  end"]
     for r in result["rows"]:
+        if r.get("error"):
+            lines.append(f"{r['agents']:>6} {r['env']:<10} FAILED after {f(r['wall_s'], '.0f')} s: {r['error']}")
+            continue
         lines.append(f"{r['agents']:>6} {r['env']:<10} {f(r['sim_s']):>6} {f(r['wall_s']):>7} {f(r['setup_s']):>7} "
                      f"{f(r['wall_per_sim'], '.2f'):>6} {f(r['steady_wall_per_sim'], '.2f'):>6} "
                      f"{f(r['cpu_ms'], '.3f'):>6} {f(r['robot_cpu_ms'], '.3f'):>6} {f(r['world_cpu_ms'], '.3f'):>6} "

@@ -193,7 +193,7 @@ def cmd_bench_inprocess(args: argparse.Namespace) -> int:
     print(format_inprocess(result))
     if args.json:
         print(json.dumps(result))
-    return EXIT_MADE
+    return EXIT_NOT_MADE if any(r.get("error") for r in result["rows"]) else EXIT_MADE
 
 
 def _num(v, fmt: str) -> str:

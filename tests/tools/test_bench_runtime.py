@@ -70,3 +70,7 @@ def test_the_inprocess_bench_measures_a_small_run_in_a_process_of_its_own() -> N
     fake = dict(result, rows=[dict(row, agents=200, cpu_ms=0.9, robot_cpu_ms=0.8, world_cpu_ms=0.1),
                               dict(row, agents=1000, sim_s=41.0, end_reason="interrupted")])
     assert [met for _, met, _ in inprocess_verdicts(fake)] == [True, False]
+    oom = dict(result, rows=[{"agents": 1000, "env": "warehouse", "wall_s": 812.0,
+                              "error": "_ArrayMemoryError: Unable to allocate 10.2 MiB"}])
+    assert "1000 warehouse  FAILED after 812 s: _ArrayMemoryError" in format_inprocess(oom)
+    assert inprocess_verdicts(oom)[1][1] is False
