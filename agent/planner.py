@@ -32,23 +32,69 @@ from voronav.agent.lattice import Lattice
 from voronav.agent.primitives import NUM_HEADINGS
 from voronav.world.errors import PlanningError
 
+NO_NEXT = -9999  # the next state of a goal state and of an unreachable one
+_NO_HOP = 255  # ... as a hop
+
 
 @dataclass(frozen=True)
 class CostToGo:
-    """Cost-to-go (seconds of travel) from every state to a goal, and each state's next state on its best path."""
+    """Cost-to-go (seconds of travel) from every state to a goal, and each state's next state on its best path.
+
+    The next state is kept as a hop: which of the state's lattice edges it takes (one byte; a state has at most
+    a few), decoded through the lattice's forward edges. Five bytes a state instead of eight: the in-process
+    runner holds one field per robot, and a thousand robots' fields on a 1.8 M-state warehouse are 8.8 GB instead
+    of 14."""
 
     goal: tuple[float, float]
     goal_states: np.ndarray
     cost: np.ndarray  # float32 [n_states], inf where the goal cannot be reached (s; float32 is ample: 1e-5 s)
-    next_state: np.ndarray  # int32 [n_states], -9999 at goal states and unreachable ones
+    hop: np.ndarray  # uint8 [n_states]: the edge (fwd_indices[fwd_indptr[s] + hop]) to the next state; 255: none
+    fwd_indptr: np.ndarray  # the lattice's forward edges (shared, not copied)
+    fwd_indices: np.ndarray
     blocked_key: tuple = ()
 
     def reachable(self, s: int) -> bool:
         return bool(np.isfinite(self.cost[s]))
 
+    def next_of(self, s: int) -> int:
+        """The next state on the best path from state s; NO_NEXT at a goal state or an unreachable one."""
+        h = int(self.hop[s])
+        return NO_NEXT if h == _NO_HOP else int(self.fwd_indices[int(self.fwd_indptr[s]) + h])
+
+    @property
+    def next_state(self) -> np.ndarray:
+        """Every state's next state (int32 [n_states], NO_NEXT where none): decoded, a temporary."""
+        out = np.full(self.hop.shape[0], NO_NEXT, np.int32)
+        has = np.flatnonzero(self.hop != _NO_HOP)
+        out[has] = self.fwd_indices[self.fwd_indptr[has].astype(np.int64) + self.hop[has]]
+        return out
+
     @property
     def nbytes(self) -> int:
-        return int(self.cost.nbytes + self.next_state.nbytes + self.goal_states.nbytes)
+        return int(self.cost.nbytes + self.hop.nbytes + self.goal_states.nbytes)
+
+
+def encode_hops(fwd_indptr: np.ndarray, fwd_indices: np.ndarray, states: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """The hop (edge index among each state's forward edges) that takes each of ``states`` to its ``nxt`` state;
+    255 where ``nxt`` is negative (no next state). ValueError if some next state is not a successor."""
+    states = np.asarray(states, np.int64)
+    nxt = np.asarray(nxt, np.int64)
+    hop = np.full(states.size, _NO_HOP, np.uint8)
+    want = np.flatnonzero(nxt >= 0)
+    if want.size == 0:
+        return hop
+    start = fwd_indptr[states[want]].astype(np.int64)
+    degree = fwd_indptr[states[want] + 1].astype(np.int64) - start
+    found = np.zeros(want.size, bool)
+    for k in range(int(degree.max())):
+        ok = ~found & (k < degree)
+        ok[ok] = fwd_indices[start[ok] + k] == nxt[want[ok]]
+        hop[want[ok]] = k
+        found |= ok
+    if not found.all():
+        bad = int(states[want[np.flatnonzero(~found)[0]]])
+        raise ValueError(f"state {bad}'s next state is not one of its successors")
+    return hop
 
 
 class FieldCache:
@@ -178,8 +224,7 @@ class Planner:
                 raise PlanningError(f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not on a free lattice point")
             dist, pred, _ = dijkstra(lat.reverse_graph, directed=True, indices=goals, min_only=True,
                                      return_predecessors=True)
-            ctg = CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32),
-                           pred.astype(np.int32), blocked_key)
+            ctg = self._field(goal_xy, goals, dist, pred, blocked_key)
             self._bases[key] = ctg
         self._cache.put(key, ctg)
         return ctg
@@ -191,8 +236,15 @@ class Planner:
         goals = self.lattice.goal_states(goal_xy[0], goal_xy[1], tolerance)
         graph = self._masked_reverse(blocked) if blocked else self.lattice.reverse_graph
         dist, pred, _ = dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
-        return CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32),
-                        pred.astype(np.int32), tuple(g.wkb for g in blocked))
+        return self._field(goal_xy, goals, dist, pred, tuple(g.wkb for g in blocked))
+
+    def _field(self, goal_xy, goals: np.ndarray, dist: np.ndarray, pred: np.ndarray, blocked_key: tuple) -> CostToGo:
+        """A field from a backward Dijkstra's distances and predecessors (each state's next state)."""
+        lat = self.lattice
+        n = lat.n_states
+        hop = encode_hops(lat.fwd_indptr, lat.fwd_indices, np.arange(n), np.where(pred >= 0, pred, -1))
+        return CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32), hop,
+                        lat.fwd_indptr, lat.fwd_indices, blocked_key)
 
     # ---------------------------------------------------------------- repair
     _OFFSET = 1.0  # added to the seeds' costs so that no seed edge weighs 0 (a goal state's cost)
@@ -203,9 +255,9 @@ class Planner:
         ``base`` itself was blocked around (its goal states are sources whether blocked or not)."""
         lat = self.lattice
         n = lat.n_states
-        cost0, next0 = base.cost, base.next_state
+        cost0 = base.cost
         seeds = np.flatnonzero(mask & np.isfinite(cost0))
-        cost, nxt = cost0.copy(), next0.copy()
+        cost, hop = cost0.copy(), base.hop.copy()
         if seeds.size:
             indptr, children = self._tree(base)
             # the seeds' subtrees: a breadth-first walk from a virtual root (row n) whose children are the seeds
@@ -214,16 +266,17 @@ class Planner:
                                np.concatenate([indptr, [indptr[-1] + seeds.size]])), shape=(n + 1, n + 1))
             affected = breadth_first_order(walk, n, directed=True, return_predecessors=False)[1:]
             cost[affected] = np.inf
-            nxt[affected] = -9999
+            hop[affected] = _NO_HOP
             cost[base.goal_states] = 0.0  # a blocked goal state is still a source, as in a fresh search
             redo = affected[~mask[affected]]
             if redo.size:
-                self._search(redo, cost, nxt, np.isfinite(cost) & ~mask)
-        return CostToGo(base.goal, base.goal_states, cost, nxt, blocked_key)
+                got, nxt = self._search(redo, cost, np.isfinite(cost) & ~mask)
+                hop[got] = encode_hops(lat.fwd_indptr, lat.fwd_indices, got, nxt)
+        return CostToGo(base.goal, base.goal_states, cost, hop, lat.fwd_indptr, lat.fwd_indices, blocked_key)
 
-    def _search(self, redo: np.ndarray, cost: np.ndarray, nxt: np.ndarray, known: np.ndarray) -> None:
+    def _search(self, redo: np.ndarray, cost: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Dijkstra over the states ``redo`` (cost inf in ``cost`` now), seeded from the ``known`` states they have
-        edges to; writes their costs and next states into ``cost`` and ``nxt``."""
+        edges to; writes their costs into ``cost`` and gives (the states reached, their next states)."""
         lat = self.lattice
         n = lat.n_states
         fwd_ptr = np.asarray(lat.fwd_indptr)
@@ -251,7 +304,7 @@ class Planner:
         dist, pred = dijkstra(graph, directed=True, indices=m, return_predecessors=True)
         got = np.isfinite(dist[:redo.size])
         cost[redo[got]] = (dist[:redo.size][got] - self._OFFSET).astype(np.float32)
-        nxt[redo[got]] = nodes[pred[:redo.size][got]].astype(np.int32)
+        return redo[got], nodes[pred[:redo.size][got]].astype(np.int32)
 
     def _tree(self, base: CostToGo) -> tuple[np.ndarray, np.ndarray]:
         """The Dijkstra tree of ``base`` as child lists (CSR over parents, int32), cached beside the field."""
@@ -315,10 +368,11 @@ class Planner:
         if not np.isfinite(ctg.cost[s]):
             raise PlanningError(f"goal {ctg.goal} is unreachable from state {s}")
         seq = [int(s)]
-        nxt = ctg.next_state
         limit = max_steps if max_steps is not None else self.lattice.n_states
-        while nxt[seq[-1]] >= 0 and len(seq) <= limit:
-            seq.append(int(nxt[seq[-1]]))
+        nxt = ctg.next_of(seq[-1])
+        while nxt >= 0 and len(seq) <= limit:
+            seq.append(nxt)
+            nxt = ctg.next_of(nxt)
         return seq
 
     def _pieces_of(self, states: list[int]) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
