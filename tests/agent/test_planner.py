@@ -66,6 +66,26 @@ def test_a_candidates_timed_positions_are_its_paths_to_the_last_bit(env1_lattice
         assert np.array_equal(x, path.x) and np.array_equal(y, path.y) and np.array_equal(t, path.t)
 
 
+def test_a_fields_one_byte_hops_decode_to_the_searchs_next_states(env1_lattice):
+    """Fields keep the next state as which edge it takes (a byte): decoded, every state's next state is the
+    backward Dijkstra's predecessor, and next_of walks the same chain; a next state that is no successor is
+    refused."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from voronav.agent.planner import NO_NEXT, encode_hops
+
+    planner = Planner(env1_lattice)
+    ctg = planner.cost_to_go((12.0, 2.0))
+    _, pred, _ = dijkstra(env1_lattice.reverse_graph, directed=True, indices=ctg.goal_states, min_only=True,
+                          return_predecessors=True)
+    assert np.array_equal(ctg.next_state, np.where(pred >= 0, pred, NO_NEXT)) and ctg.hop.dtype == np.uint8
+    for s in np.random.default_rng(3).choice(env1_lattice.n_states, 500, replace=False):
+        assert ctg.next_of(int(s)) == (int(pred[s]) if pred[s] >= 0 else NO_NEXT)
+    s = int(np.flatnonzero(pred >= 0)[0])
+    with pytest.raises(ValueError, match="not one of its successors"):
+        encode_hops(env1_lattice.fwd_indptr, env1_lattice.fwd_indices, np.array([s]), np.array([s]))
+
+
 def test_blocked_corridors_reroute_and_can_disconnect(env1_lattice):
     world = builtin_map("env1")
     corridors = detect_corridors(world, R)
