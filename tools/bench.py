@@ -451,7 +451,13 @@ def _inprocess_row(count: int, time_limit: float | None) -> dict:
     sc = runtime_scenario(count, time_limit=time_limit)
     timing = Timing()
     w0 = time.perf_counter()
-    res = run_inprocess(sc, timing=timing)
+
+    def progress(t: float, arrived: int, collided: int) -> None:  # every 10 sim s, to the bench's stderr
+        if round(t, 6) % 10.0 < 1e-6:
+            print(f"    {count} agents: sim {t:5.1f} s, arrived {arrived}, {time.perf_counter() - w0:.0f} s wall",
+                  file=sys.stderr, flush=True)
+
+    res = run_inprocess(sc, timing=timing, progress=progress)
     wall = time.perf_counter() - w0
     m = res.metrics
     sim = float(res.times[-1]) if len(res.times) else 0.0
