@@ -242,7 +242,7 @@ class Planner:
         """A field from a backward Dijkstra's distances and predecessors (each state's next state)."""
         lat = self.lattice
         n = lat.n_states
-        hop = encode_hops(lat.fwd_indptr, lat.fwd_indices, np.arange(n), np.where(pred >= 0, pred, -1))
+        hop = encode_hops(lat.fwd_indptr, lat.fwd_indices, np.arange(n), pred)  # scipy's "none" is negative
         return CostToGo((float(goal_xy[0]), float(goal_xy[1])), goals, dist.astype(np.float32), hop,
                         lat.fwd_indptr, lat.fwd_indices, blocked_key)
 
@@ -388,8 +388,9 @@ class Planner:
             raise PlanningError(f"states {states} are not joined by lattice edges: no primitive {exc}") from None
 
     @staticmethod
-    def _timed_xy(poses0: np.ndarray, pieces: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(x, y, t, counts) of the dense path through ``pieces`` (at least one) from ``poses0``."""
+    def _timed_xy(poses0: np.ndarray, pieces: list[tuple]) -> tuple[np.ndarray, ...]:
+        """(x, y, t, counts, samples) of the dense path through ``pieces`` (at least one) from ``poses0``:
+        ``counts`` the samples of each piece, ``samples`` their (dx, dy, θ) rows."""
         counts = np.fromiter((pc[0].shape[0] for pc in pieces), np.int64, len(pieces))
         seg = np.concatenate([pc[0] for pc in pieces])
         t_rel = np.concatenate([pc[2] for pc in pieces])
@@ -397,7 +398,7 @@ class Planner:
         t_off = np.repeat(np.concatenate([[0.0], np.cumsum(costs)[:-1]]), counts)
         x = np.concatenate([poses0[:1, 0], np.repeat(poses0[:-1, 0], counts) + seg[:, 0]])
         y = np.concatenate([poses0[:1, 1], np.repeat(poses0[:-1, 1], counts) + seg[:, 1]])
-        return x, y, np.concatenate([[0.0], t_off + t_rel]), counts
+        return x, y, np.concatenate([[0.0], t_off + t_rel]), counts, seg
 
     def path_from_states(self, states: list[int]) -> Path:
         """The dense timed path along a sequence of lattice states joined by edges."""
@@ -405,11 +406,11 @@ class Planner:
         if not pieces:
             return Path(seq, poses0[:, 0].copy(), poses0[:, 1].copy(), poses0[:, 2].copy(), np.zeros(1),
                         np.zeros(1))
-        x, y, t, counts = self._timed_xy(poses0, pieces)
+        x, y, t, counts, seg = self._timed_xy(poses0, pieces)
         s_rel = np.concatenate([pc[1] for pc in pieces])
         lengths = np.fromiter((pc[3] for pc in pieces), np.float64, len(pieces))
         s_off = np.repeat(np.concatenate([[0.0], np.cumsum(lengths)[:-1]]), counts)
-        theta = np.unwrap(np.concatenate([poses0[:1, 2], np.concatenate([pc[0][:, 2] for pc in pieces])]))
+        theta = np.unwrap(np.concatenate([poses0[:1, 2], seg[:, 2]]))
         return Path(seq, x, y, theta, np.concatenate([[0.0], s_off + s_rel]), t)
 
     def timed_xy_from_states(self, states: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

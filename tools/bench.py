@@ -200,13 +200,17 @@ RUNTIME_TARGETS = {"realtime_agents": 60, "speed_agents": 200, "speed_wall_per_s
                    "complete_agents": 500, "pss_mb": 30.0}
 
 
+def runtime_env(count: int) -> str:
+    """The built-in the runtime benchmarks run ``count`` agents on: env1 up to 60 agents, else the warehouse."""
+    return "env1" if count <= ENV1_MAX_AGENTS else "warehouse"
+
+
 def runtime_scenario(count: int, *, time_limit: float | None = None):
     """The scenario the runtime benchmark runs for ``count`` agents: env1 up to 60 agents, else the warehouse,
     rows 2 m apart; ``time_limit`` (sim s) replaces the scenario's when given."""
     from dataclasses import replace
 
-    name = "env1" if count <= ENV1_MAX_AGENTS else "warehouse"
-    sc = load_scenario(name, agents=count, spacing=RUNTIME_SPACING)
+    sc = load_scenario(runtime_env(count), agents=count, spacing=RUNTIME_SPACING)
     return replace(sc, time_limit=float(time_limit)) if time_limit else sc
 
 
@@ -406,11 +410,20 @@ def runtime_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
     return out
 
 
+def _f(v, spec: str = ".1f") -> str:
+    """A figure of a benchmark table, or "-" when it was not measured."""
+    return "-" if v is None else format(v, spec)
+
+
+def _target_lines(verdicts: list[tuple[str, bool | None, str]]) -> list[str]:
+    """The "targets:" block of a benchmark table: ok, MISS or -- (not measured) for each."""
+    return ["targets:"] + [f"{'  -- ' if met is None else ('  ok ' if met else '  MISS')} {label}: {detail}"
+                           for label, met, detail in verdicts]
+
+
 def format_runtime(result: dict) -> str:
     """Human-readable table of a runtime benchmark, with the targets."""
-    def f(v, spec: str = ".1f") -> str:
-        return "-" if v is None else format(v, spec)
-
+    f = _f
     head = (f"{'agents':>6} {'env':<12} {'deliv':<5} {'host':<5} {'zt':<5} {'sim s':>6} {'wall s':>7} {'w/sim':>6} "
             f"{'steady':>6} {'tick p50':>8} {'p99 ms':>7} {'live s':>6} {'RSS med/max':>12} {'PSS med/max':>12} "
             f"{'CPU ms':>6} {'msg':>4} {'success':>7} {'coll':>4} {'dead':>4}  end")
@@ -434,10 +447,7 @@ def format_runtime(result: dict) -> str:
                  "to every agent live; memory: peak sampled MB per agent process")
     lines.append("  CPU ms: every process's CPU (router, world, service, robots) per robot-tick; msg: messages the "
                  "world publishes per robot-tick")
-    lines.append("targets:")
-    for label, met, detail in runtime_verdicts(result):
-        mark = "  -- " if met is None else ("  ok " if met else "  MISS")
-        lines.append(f"{mark} {label}: {detail}")
+    lines += _target_lines(runtime_verdicts(result))
     if result.get("workdir"):
         lines.append(f"recordings and logs kept in {result['workdir']}")
     return "\n".join(lines)
@@ -485,14 +495,14 @@ def bench_inprocess(counts: list[int] | tuple[int, ...] = (200, 1000), *, time_l
     rows = []
     t0 = time.perf_counter()
     for k, n in enumerate(counts):
-        say(f"[{k + 1}/{len(counts)}] {n} agents in-process, time limit "
-            f"{'the scenario' + chr(39) + 's' if time_limit is None else format(time_limit, 'g') + ' s'}")
+        limit = "the scenario's" if time_limit is None else f"{time_limit:g} s"
+        say(f"[{k + 1}/{len(counts)}] {n} agents in-process, time limit {limit}")
         w0 = time.perf_counter()
         try:
             with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
                 row = pool.submit(_inprocess_row, n, time_limit).result()
         except (MemoryError, OSError, RuntimeError) as exc:  # the run's process ran out of memory or died
-            row = {"agents": n, "env": runtime_scenario(n).name, "error": f"{type(exc).__name__}: {exc}",
+            row = {"agents": n, "env": runtime_env(n), "error": f"{type(exc).__name__}: {exc}",
                    "wall_s": time.perf_counter() - w0}
             say(f"    {n} agents: FAILED after {row['wall_s']:.0f} s ({row['error']})")
         else:
@@ -504,28 +514,30 @@ def bench_inprocess(counts: list[int] | tuple[int, ...] = (200, 1000), *, time_l
 
 
 def inprocess_verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
-    """(target, met or None when not measured, detail) for the in-process targets."""
+    """(target, met or None when not measured, detail) for the in-process targets; a count that failed misses."""
     t = result.get("targets", INPROCESS_TARGETS)
     by_n = {r["agents"]: r for r in result["rows"]}
-    out: list[tuple[str, bool | None, str]] = []
-    r = by_n.get(t["cpu_agents"])
-    label = f"{t['cpu_agents']} agents: <= {t['cpu_ms']:g} ms CPU per robot-tick"
-    out.append((label, None, "not measured") if r is None else (label, False, r["error"]) if r.get("error") else
-               (label, r["cpu_ms"] <= t["cpu_ms"], f"{r['cpu_ms']:.3f} ms (robots {r['robot_cpu_ms']:.3f}, "
-                                                   f"the rest {r['world_cpu_ms']:.3f})"))
-    r = by_n.get(t["complete_agents"])
-    label = f"{t['complete_agents']} agents complete {t['complete_sim_s']:g} sim s"
-    out.append((label, None, "not measured") if r is None else (label, False, r["error"]) if r.get("error") else
-               (label, r["sim_s"] >= t["complete_sim_s"] - 1e-6 or r.get("end_reason") == "all arrived",
-                f"{r['sim_s']:.1f} sim s ({r.get('end_reason')}), {r['wall_s']:.0f} s wall, "
-                f"peak RSS {r['peak_rss_mb']:.0f} MB"))
-    return out
+
+    def verdict(n: int, label: str, judge) -> tuple[str, bool | None, str]:
+        r = by_n.get(n)
+        if r is None:
+            return label, None, "not measured"
+        return (label, False, r["error"]) if r.get("error") else (label, *judge(r))
+
+    return [
+        verdict(t["cpu_agents"], f"{t['cpu_agents']} agents: <= {t['cpu_ms']:g} ms CPU per robot-tick",
+                lambda r: (r["cpu_ms"] <= t["cpu_ms"], f"{r['cpu_ms']:.3f} ms (robots {r['robot_cpu_ms']:.3f}, "
+                                                        f"the rest {r['world_cpu_ms']:.3f})")),
+        verdict(t["complete_agents"], f"{t['complete_agents']} agents complete {t['complete_sim_s']:g} sim s",
+                lambda r: (r["sim_s"] >= t["complete_sim_s"] - 1e-6 or r.get("end_reason") == "all arrived",
+                           f"{r['sim_s']:.1f} sim s ({r.get('end_reason')}), {r['wall_s']:.0f} s wall, "
+                           f"peak RSS {r['peak_rss_mb']:.0f} MB")),
+    ]
 
 
 def format_inprocess(result: dict) -> str:
     """Human-readable table of the in-process benchmark, with the targets."""
-    def f(v, spec: str = ".1f") -> str:
-        return "-" if v is None else format(v, spec)
+    f = _f
 
     lines = [f"in-process benchmark: every core in one process, {result.get('cpus') or '?'} CPUs, bench wall "
              f"{f(result.get('bench_wall_s'), '.0f')} s",
@@ -543,8 +555,5 @@ def format_inprocess(result: dict) -> str:
     lines.append("  CPU ms: process CPU per robot-tick over the run's ticks (robots: their cores; rest: channels, "
                  "reservation table, world); setup s: CPU before the first tick (lattice, corridors, goal fields);")
     lines.append("  steady: wall s per sim s without the set-up; RSS: the run's process, peak")
-    lines.append("targets:")
-    for label, met, detail in inprocess_verdicts(result):
-        mark = "  -- " if met is None else ("  ok " if met else "  MISS")
-        lines.append(f"{mark} {label}: {detail}")
+    lines += _target_lines(inprocess_verdicts(result))
     return "\n".join(lines)
