@@ -27,10 +27,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from voronav.agent import deadlock
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
 from voronav.agent.commit import Commitment, CommitParams, encode_run, predicted, run_horizon, swept
 from voronav.agent.congestion import CongestionParams
@@ -349,11 +351,14 @@ class AgentCore:
     def _check_standoff(self, t: float, pose: np.ndarray, nb: Neighbours, wait: WaitKind,
                         wait_on: tuple[int, ...]) -> None:
         """A standoff: a driving robot holds this one back (any wait kind) and its beacon names this one as
-        holding it back, both standing still for ``standoff_time``. One of the two backs off along its trail
-        (the resolver's :meth:`~DeadlockResolver.back_off`): the one waiting for a corridor or a mouth queue
-        (the other holds the corridor, or is ahead, and cannot move for it); of two held back by each other's
-        cells the higher id, and the lower id when the standoff lasts ``standoff_escalate`` times as long (the
-        other found no way back clear of its path)."""
+        holding it back, both standing still for ``standoff_time``; or, longer, a wait-for cycle through the
+        beacons of up to ``CYCLE_LENGTH`` robots back to a still robot that names this one (its asker). One of
+        the two (of the cycle, each robot facing its asker) backs off along its trail (the resolver's
+        :meth:`~DeadlockResolver.back_off`), or steps aside to a free spot when the trail has none clear of the
+        asker's path (:meth:`_step_aside`): the one waiting for a corridor or a mouth queue (the other holds the
+        corridor, or is ahead, and cannot move for it); of two held back by cells the higher id, and the lower id
+        when the standoff lasts ``standoff_escalate`` times as long (the other found no way clear of its
+        path)."""
         p = self.cfg.deadlock
         if wait is WaitKind.NONE or not wait_on or self.resolver.backing_off:
             self._held_by = (t, ())
@@ -363,10 +368,7 @@ class AgentCore:
         held = tuple(int(r) for r in wait_on if int(r) in still)
         self._held_by = (t, held)
         found: dict[int, tuple[float, float, float]] = {}
-        for rid in held:
-            b = self.neighbours.beacons.get(rid)
-            if b is None or self.id not in b.waits_on or b.status not in (DRIVING, WAITING):
-                continue
+        for rid in self._askers(held, still):
             since, x0, y0 = self._standoff.get(rid, (t, float(pose[0]), float(pose[1])))
             if math.hypot(pose[0] - x0, pose[1] - y0) > self.cfg.deadlock.stuck_progress:
                 since, x0, y0 = t, float(pose[0]), float(pose[1])
@@ -379,9 +381,36 @@ class AgentCore:
             if wait is WaitKind.CELL and self.id < rid and t - since < p.standoff_escalate * p.standoff_time:
                 continue
             rest = nb.ids != rid
-            if self.resolver.back_off(t, pose, beacon_path(b), b.radius, nb.p[rest], nb.r[rest]):
+            if self.resolver.back_off(t, pose, beacon_path(b), b.radius, nb.p[rest], nb.r[rest]) or \
+                    self._step_aside(t, pose, b, nb):
                 self._standoff = {}
                 return
+
+    def _askers(self, held: tuple[int, ...], still: Mapping[int, float]) -> list[int]:
+        """The still robots heard that name this one as holding them back and are reached from it along the
+        wait-for edges the beacons carry (each robot to those its beacon waits on, driving or waiting ones only),
+        ``held`` first, at most ``CYCLE_LENGTH`` - 1 steps: this robot's standoffs (a pair when ``held`` names
+        the asker itself)."""
+        beacons = self.neighbours.beacons
+
+        def waits(rid: int) -> tuple[int, ...]:
+            b = beacons.get(rid)
+            return tuple(b.waits_on) if b is not None and b.status in (DRIVING, WAITING) else ()
+
+        reached, frontier = set(held), list(held)
+        for _ in range(deadlock.CYCLE_LENGTH - 2):
+            frontier = [r for q in frontier for r in waits(q) if r != self.id and r not in reached]
+            reached.update(frontier)
+        return sorted(r for r in reached if r in still and self.id in waits(r))
+
+    def _step_aside(self, t: float, pose: np.ndarray, b: Beacon, nb: Neighbours) -> bool:
+        """Drive to the nearest free spot clear of the asker's path ahead (found as a robot making way at its goal
+        finds one) when the way there and the spot enter no corridor the robot holds no lease of."""
+        route = self.make_way.route_to_spot(np.asarray(pose[:2], float), [b], nb)
+        if route is None or (self.gate is not None and
+                             not all(self.gate.allowed_from(pose[:2], q) for q in route)):
+            return False
+        return self.resolver.step_aside(t, route)
 
     def _beacon(self, t: float, st: RobotState) -> Beacon:
         """This tick's beacon: the robots it waited on last tick and, while it does and for a while after, its
@@ -434,11 +463,13 @@ class AgentCore:
                                 None if target is None else (float(target[0]), float(target[1]))))
 
     def _wedged(self, pose, st, v, w, target, cell, free=lambda: True) -> tuple[bool, bool]:
-        """(moving, wall) for the resolver's :meth:`~DeadlockResolver.frozen`: the controller gave a speed or a
-        turn; or it did not, the target is not where the robot stands, ``free()`` (nothing else holds it back)
-        and the controller would move it were the walls not there."""
+        """(moving, wall) for the resolver's :meth:`~DeadlockResolver.frozen`: the controller gave a speed; or it
+        did not, the target is not where the robot stands, ``free()`` (nothing else holds it back) and the
+        controller would move it were the walls not there. A turn on the spot is not moving: a robot the walls
+        hold at a corner's edge turns a little each time its path is replanned, and its turn rate decays for a
+        second after (it was never frozen, and stood there for good)."""
         cfg = self.cfg
-        moving = abs(v) > 1e-3 or abs(w) > 1e-3
+        moving = abs(v) > 1e-3
         wall = not moving and math.hypot(target[0] - pose[0], target[1] - pose[1]) > cfg.control.deadband and \
             free() and track(pose, st.v, st.omega, target, cell, cfg.limits, cfg.dt, cfg.control, None)[0] > 1e-3
         return moving, wall

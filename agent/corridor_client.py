@@ -5,6 +5,12 @@ lease ends, release on exit. Case 1 (free) and Case 2 (booked my way) are the se
 other way) comes back as a denial naming the holder and until when: the corridor becomes a temporary obstacle
 until then and the agent replans through another corridor; if every route is blocked it waits clear of the entry
 and retries. Until a booking is granted the robot may not pass a stop point ``standoff`` metres before the entry.
+
+Bookings are made in path order: a chain of corridors is booked only while the robot holds (or is inside) every
+chain before it on its path, and what it held further on is released when an earlier chain is lost. A robot
+never holds a corridor beyond one it waits for, so no two robots each hold what the other waits for across the
+room between two doors (found on room-32-32-4: robots on both sides of a 3 m room each held the far door,
+booked 6 m ahead, while waiting for the near one, until the time limit).
 """
 
 from __future__ import annotations
@@ -50,7 +56,14 @@ class CorridorParams:
     lapse_after: float = 40.0
     lapse_progress: float = 0.2  # m nearer the entry that counts as progress
     handover: float = 15.0
-    chain_gap: float = 1.0  # m: corridors closer than this along the path are one chain (no room to wait between)
+    # corridors closer than this along the path are one chain: there is no room to wait between them (None:
+    # ``standoff + exit_clearance``, where the stop point before the second would still hold the first's mouth)
+    chain_gap: float | None = None
+
+    @property
+    def gap(self) -> float:
+        """The chain gap in effect (m)."""
+        return self.standoff + self.exit_clearance if self.chain_gap is None else self.chain_gap
 
 
 ALONG = 1.0  # m along a corridor's axis that make a pass through it a passage (see path_crossings)
@@ -171,7 +184,7 @@ class CorridorClient:
     def chains(self, path: Path, path_id: int) -> list[list[Crossing]]:
         """The path's chains of adjoining corridors (see :func:`corridor_chains`), computed once per path."""
         if self._chains_for is None or self._chains_for[0] != path_id:
-            self._chains_for = (path_id, corridor_chains(path, self.crossings(path, path_id), self.params.chain_gap))
+            self._chains_for = (path_id, corridor_chains(path, self.crossings(path, path_id), self.params.gap))
         return self._chains_for[1]
 
     def blocked(self) -> tuple[int, ...]:
@@ -212,9 +225,10 @@ class CorridorClient:
                 self._book_crossing(t, path, progress, xy, cr, to_chain, out)
             in_chain = any(self.corridors[cr.corridor].contains(*xy) or
                            (cr.corridor in self.bookings and self.bookings[cr.corridor].entered) for cr in live)
-            if out.stop_index is None and not in_chain and not all(self.holds(cr.corridor) for cr in live):
+            if not in_chain and not all(self.holds(cr.corridor) for cr in live):
                 limit = path.s[live[0].entry_index] - p.standoff
                 out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))
+                break  # in path order: no chain after one it does not hold (see the module docstring)
         # release bookings this path no longer needs: exited, or replanned elsewhere
         for cid, b in list(self.bookings.items()):
             corridor = self.corridors[cid]

@@ -9,7 +9,11 @@ towards its nearest neighbour for up to ``detour_time``.
 A standoff (two robots each held back by the other, both standing still for ``standoff_time``: their beacons name
 each other) is resolved by one of them backing off along its own trail just far enough to be clear of the other's
 path ahead (its beacon's ``aim``), then holding there for ``backoff_hold``; when no point of the trail within
-``backoff_max`` is clear of that path (head-on in an aisle), it does not back off at all.
+``backoff_max`` is clear of that path, it steps aside instead (:meth:`DeadlockResolver.step_aside`: to the nearest
+free spot clear of it, found as a robot making way at its goal finds one, ``agent/makeway.py``), and when there is
+none either (head-on in an aisle) it does not move at all. A standoff is also a longer wait-for cycle, up to
+``CYCLE_LENGTH`` robots: the robot the last one waits on names the first, and the cycle is resolved the same way
+(the first robot clears the path of the one that waits on it).
 """
 
 from __future__ import annotations
@@ -26,6 +30,10 @@ from voronav.agent.bvc import HalfPlanes
 from voronav.agent.makeway import distance_to_polyline
 from voronav.agent.neighbours import Neighbours
 from voronav.agent.tracker import PathTracker
+
+# robots in the longest wait-for cycle treated as a standoff (2: the pair only). Not a parameter: the cycles are
+# looked for among the neighbours heard, and any length that fits in the sensing radius is worth resolving
+CYCLE_LENGTH = 6
 
 
 @dataclass(frozen=True)
@@ -89,6 +97,7 @@ class DeadlockResolver:
         self._trail: deque[tuple[float, float]] = deque(maxlen=self.params.trail_length)  # where it has been
         self._backoff: tuple[list[np.ndarray], float, float | None] | None = None  # (route, until, hold until)
         self.backoffs = 0
+        self.steps_aside = 0  # back-offs to a spot off the trail (step_aside)
 
     # ------------------------------------------------------------------ temporary obstacles
     def obstacles(self) -> tuple:
@@ -201,6 +210,17 @@ class DeadlockResolver:
                 return True
         return False
 
+    def step_aside(self, t: float, route: np.ndarray) -> bool:
+        """Drive ``route`` ((m, 2) points, ending at a spot clear of the other's path) as a back-off, when the
+        trail has no such point (:meth:`back_off` gave False)."""
+        if len(route) < 2:
+            return False
+        self._backoff = ([np.asarray(q, float) for q in route[1:]], t + self.params.backoff_time, None)
+        self._detour = None
+        self.backoffs += 1
+        self.steps_aside += 1
+        return True
+
     def _backoff_target(self, t: float, pose: np.ndarray) -> np.ndarray | None:
         """The trail point backed off to, the robot's own position while it holds at the end, None once done."""
         p = self.params
@@ -217,7 +237,7 @@ class DeadlockResolver:
         return None
 
     def frozen(self, t: float, pose: np.ndarray, moving: bool, free: bool) -> bool:
-        """Call after the controller: ``moving`` (it gave a speed or a turn), ``free`` (nothing holds the robot
+        """Call after the controller: ``moving`` (it gave a speed), ``free`` (nothing holds the robot
         back and its target is not where it stands). True when it has been refused motion for ``frozen_time``:
         then it backs off the wall along the clearance's gradient (:attr:`escaping`, a detour)."""
         if moving or not free or self._detour is not None or self._backoff is not None or self.clearance is None:

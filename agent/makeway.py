@@ -155,7 +155,7 @@ class MakeWay:
         if ripe and (not self._leaving or self._route is None or stalled) and \
                 t - self._searched_at >= p.replan_period:
             askers = [asking[r] for r in sorted(asking)]
-            route = self._route_to_spot(xy, askers, nb)
+            route = self.route_to_spot(xy, askers, nb)
             if route is not None:
                 self._set_route(route, t)
                 self.asks, self.ask_aim = (), []
@@ -184,7 +184,7 @@ class MakeWay:
         self.asks, self.ask_aim = (), []
         if not parked.any():
             return
-        route = self._route_to_spot(xy, askers, _subset(nb, ~parked))
+        route = self.route_to_spot(xy, askers, _subset(nb, ~parked))
         if route is None:
             return
         near = [int(nb.ids[j]) for j in np.flatnonzero(parked)
@@ -263,7 +263,7 @@ class MakeWay:
         cells.reverse()
         return np.column_stack([X.flat[cells], Y.flat[cells]])
 
-    def _route_to_spot(self, xy: np.ndarray, askers: list[Beacon], nb: Neighbours) -> np.ndarray | None:
+    def route_to_spot(self, xy: np.ndarray, askers: list[Beacon], nb: Neighbours) -> np.ndarray | None:
         """The route to the nearest spot clear of every asker's path and of every neighbour; None if none."""
         p = self.params
         X, Y, free, dist, pred, start = self._search(xy, nb)

@@ -545,3 +545,61 @@ def test_commit_nopredict_reads_no_run_and_commit_nokeep_keeps_none(two_sc):
     assert keep.commitment.h == pytest.approx(1.0) and nokeep.commitment.h == pytest.approx(1.0)
     assert nokeep.commitment.refused == 0 and len(nokeep.commitment._binding) == 1
     assert len(keep.commitment._binding) > 5
+
+
+def test_a_wedged_robot_that_keeps_turning_a_little_is_frozen_all_the_same(two_sc):
+    """The walls hold the robot at a corner's edge while its heading is a little off the path: the controller
+    refuses every speed but turns it, the turn decaying as the heading comes round, and each replanned path
+    restarts the turn. A turn on the spot is no motion: it escapes after frozen_time as if it stood still (it
+    stood at a door of room-32-32-4 for 200 s when the turn counted as moving)."""
+    core = _core(two_sc)
+    x0, y0 = 2.5, 10.5
+    radius = two_sc.robot.radius
+
+    def wedge(x, y):
+        return radius + 0.2 * (x - x0) - 5.0 * max(0.0, y0 - y) - 5.0 * max(0.0, y - y0 - 0.5)
+
+    core._clearance = wedge
+    core.resolver.clearance = wedge
+    off = -math.pi / 2 + 0.3  # 0.3 rad off the path down x = 2.5
+    st = _state(0, x0, y0, off)
+    reqs = core.step(Observation(0.0, st)).requests
+    core.step(Observation(0.1, st, replies=tuple(_reply(r, GRANTED, 0.1) for r in reqs)))
+    t, theta, omega, turns, speeds = 0.1, off, 0.0, [], []
+    while core.resolver.escapes == 0 and t < 4.0:
+        t = round(t + 0.1, 1)
+        if abs(t - round(t)) < 1e-9:  # every second the turn starts again
+            theta = off
+        act = core.step(Observation(t, RobotState(0, t, x0, y0, theta, 0.0, omega)))
+        omega = act.command.omega
+        theta += omega * 0.1
+        turns.append(abs(omega))
+        speeds.append(act.command.v)
+    assert max(turns) > 0.1 and max(speeds[:-1]) == 0.0  # it turned, and the walls let it go nowhere
+    assert core.resolver.escapes == 1 and t <= 1.5
+
+
+@pytest.mark.parametrize("cycle_length, resolved", [(6, True), (2, False)])
+def test_a_wait_for_cycle_of_three_is_a_standoff_and_the_robot_steps_aside(two_sc, cycle_length, resolved,
+                                                                           monkeypatch):
+    """Robot 0 waits on robot 1, 1 on 2, and 2 on 0 (their beacons say so), all still: no two wait on each
+    other, yet none can move. Robot 0 clears the path of the one that waits on it (2, coming west along
+    y = 10.5 through it): it has no trail to back along (it has just started), so it steps aside to the nearest
+    free spot clear of 2's path by both radii and the margin. With cycles of two only, nothing happens."""
+    monkeypatch.setattr("voronav.agent.deadlock.CYCLE_LENGTH", cycle_length)
+    core = _core(two_sc)
+    pose = np.array([2.5, 10.5, -math.pi / 2])
+    west = [3.3, 10.5, 1.0, 10.5]  # 2's path ahead, through robot 0
+    for k in range(30):
+        t = round(0.1 * k, 1)
+        b1 = Beacon(1, k + 1, t, 2.5, 9.8, -math.pi / 2, 0.0, 0.0, 0.3, WAITING, [2], [])
+        b2 = Beacon(2, k + 1, t, 3.3, 10.5, math.pi, 0.0, 0.0, 0.3, DRIVING, [0], west)
+        core.neighbours.hear([b1, b2], t)
+        nb = core._around(t, pose)
+        core._check_standoff(t, pose, nb, WaitKind.CORRIDOR, (1,))
+    assert core.resolver.backing_off is resolved and core.resolver.steps_aside == int(resolved)
+    if resolved:
+        route, _, _ = core.resolver._backoff
+        end = route[-1]
+        assert abs(end[1] - 10.5) >= 0.3 + 0.3 + core.cfg.make_way.margin - 1e-9  # clear of 2's path
+        assert core._clearance(*end) >= 0.3 and math.hypot(end[0] - 2.5, end[1] - 9.8) >= 0.6  # free

@@ -267,3 +267,39 @@ def test_a_chain_with_a_denied_corridor_is_not_entered():
     assert out.blocked_changed and c.blocked() == (right.id,)
     assert out.stop_index is not None and path.x[out.stop_index] < 2.0  # the first half alone leads nowhere
     assert c.blocked_by[right.id] == 8
+
+
+# two one-cell doors 3 m apart along x = 5 (a 3 m room between them): y in [8, 9] and [5, 6]
+ROOM = WorldMap((0.0, 0.0, 10.0, 14.0), (box(0, 8, 4.5, 9), box(5.5, 8, 10, 9), box(0, 5, 4.5, 6), box(5.5, 5, 10, 6)))
+
+
+def test_corridors_are_booked_in_path_order_so_no_robot_holds_one_beyond_one_it_waits_for():
+    """Robot 7 comes down through the upper door, then the lower one; both entries are within reserve_distance.
+    It books the upper door only; the lower one once it holds the upper; and when the upper is lost again (its
+    lease lapsed before the robot got there, a denial on re-booking) it gives the lower one up. Booking both at
+    once, robots on both sides of the room each held the far door while they waited for the near one."""
+    doors = detect_corridors(ROOM, 0.3)
+    assert len(doors) == 2
+    y = np.arange(11.0, 1.99, -0.05)
+    s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(y)))])
+    path = Path(np.array([0]), np.full_like(y, 5.0), y, np.full_like(y, -np.pi / 2), s, s.copy())
+    upper, lower = (cr.corridor for cr in path_crossings(path, doors))
+    c = CorridorClient(7, doors, CorridorParams(reserve_distance=7.0, standoff=1.0))
+    k = int(np.argmin(np.abs(path.y - 10.5)))
+    out = c.update(0.0, path, 1, k, (5.0, 10.5), [])
+    (req,) = out.requests
+    assert req.op == BOOK and req.corridor == upper and path.y[out.stop_index] >= 9.9  # the near door only
+    out = c.update(0.5, path, 1, k, (5.0, 10.5), [_reply(req, GRANTED, 0.5, until=req.end)])
+    (nxt,) = out.requests
+    assert nxt.op == BOOK and nxt.corridor == lower  # held the upper: now the lower
+    out = c.update(0.6, path, 1, k, (5.0, 10.5), [_reply(nxt, GRANTED, 0.6, until=nxt.end)])
+    assert out.stop_index is None and c.holds(upper) and c.holds(lower)
+    # standing where it is until the upper lease lapses: it books the upper again, and gives up the lower door
+    # (beyond one it no longer holds) in the same tick
+    late = c.bookings[upper].end + 0.1
+    out = c.update(late, path, 1, k, (5.0, 10.5), [])
+    assert sorted((r.op, r.corridor) for r in out.requests) == sorted([(BOOK, upper), (RELEASE, lower)])
+    assert not c.holds(lower) and path.y[out.stop_index] >= 9.9
+    (again,) = [r for r in out.requests if r.op == BOOK]
+    out = c.update(late + 0.1, path, 1, k, (5.0, 10.5), [_reply(again, DENIED, late + 0.1, until=late + 30)])
+    assert out.requests == [] and c.blocked() == (upper,)  # denied: nothing booked beyond it
