@@ -265,8 +265,10 @@ class Commitment:
         newest run still binds, along it as fast as the drive allows but never where a binding run does not allow
         (a robot held back announces that it stands); after that a forecast: the robot's own controller towards
         ``free_target(pose)``, inside ``cell_at(τ, xy)`` (the cell at a forecast position among the neighbours
-        where their runs put them), again only where every binding run allows. So a change of course is
-        announced before it is driven, and a robot standing still announces a point."""
+        where their runs put them), again only where every binding run allows. Where a run does not allow a
+        step, the run brakes as hard as the drive allows (a robot held back announces that it stops, along the
+        way it can stop on). So a change of course is announced before it is driven, and a robot standing still
+        announces a point."""
         p, lim, dt = self.params, self.limits, self.dt
         self._expire(t)
         n = max(1, int(round(self.h / dt)))
@@ -291,14 +293,17 @@ class Commitment:
                 seg = ref.pts[k + 1] - ref.pts[k]
                 u = seg / max(float(np.hypot(*seg)), 1e-12)
                 along = max(0.0, float(arc_displacement(float(sim[2]), tv, tw, dt) @ u))
-                s_next = s_on
+                # never less than braking as hard as the drive allows covers: a robot still moving cannot
+                # announce that it stands where it is (it would leave its own run)
+                brake = max(0.0, speed - lim.a_max * dt) * dt
+                s_next = min(s_on + brake, float(s_ref[-1]))
                 for f in (1.0, 0.5, 0.25):
-                    s_try = min(s_on + along * f, float(s_ref[-1]))
+                    s_try = min(s_on + max(along * f, brake), float(s_ref[-1]))
                     q = np.array([np.interp(s_try, s_ref, ref.pts[:, 0]), np.interp(s_try, s_ref, ref.pts[:, 1])])
                     if self._keepable(q, tau):
                         s_next = s_try
                         break
-                speed = (s_next - s_on) / dt if tv > 1e-9 else 0.0
+                speed = (s_next - s_on) / dt
                 omega = tw
                 s_on = s_next
                 sim = np.array([np.interp(s_on, s_ref, ref.pts[:, 0]), np.interp(s_on, s_ref, ref.pts[:, 1]),
@@ -311,7 +316,11 @@ class Commitment:
             d = arc_displacement(float(sim[2]), tv, tw, dt)
             q = sim[:2] + d
             if tv > 1e-9 and not self._keepable(q, tau):
-                tv, q = 0.0, sim[:2].copy()
+                # held back: brake as hard as the drive allows along the tick's curvature (not a stop on the
+                # spot, which a moving robot cannot drive)
+                vb = max(0.0, speed - lim.a_max * dt)
+                tw = tw * vb / tv
+                tv, q = vb, sim[:2] + arc_displacement(float(sim[2]), vb, tw, dt)
             speed, omega = tv, tw
             sim = np.array([q[0], q[1], sim[2] + tw * dt])
             out.append(sim[:2].copy())

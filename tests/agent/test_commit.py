@@ -66,12 +66,11 @@ def test_a_robot_is_always_where_every_run_it_announced_says_it_can_be(targets, 
     assert _strays(targets, every, brake) == []
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: a run that announces standing still where the robot cannot "
-                   "brake to a stop in time; the robot ends up to 5 mm outside its announced set")
-def test_a_run_that_announces_a_stop_the_robot_cannot_brake_to():
+def test_a_robot_held_back_while_moving_announces_that_it_brakes_not_that_it_stands():
     """A counterexample the search found (random draws, `--hypothesis-profile=explore`): targets behind the robot
-    after a few ticks; when no speed keeps its runs, the next run announces standing where the robot is, but it
-    is still moving at 0.4 m/s, and it comes out 0.090 m from the run of 1.0 s whose buffer is 0.085 m."""
+    after a few ticks; when no speed kept its runs, the next run announced standing where the robot was while it
+    still moved at 0.4 m/s, and it came out 0.090 m from the run of 1.0 s whose buffer is 0.085 m. A run held
+    back now brakes as hard as the drive allows, which the robot can drive."""
     assert _strays([(3.0, 1.0), (2.0, 1.0), (0.0, 0.0)], 6, 0.0) == []
 
 
