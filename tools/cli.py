@@ -576,26 +576,43 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     from voronav.world.bus import check_endpoint, zenoh_config, zenoh_reason
 
-    extra, how = None, "open: any client may join (give --auth FLEET.json to admit one run's processes only)"
+    listen = [check_endpoint(e) for e in (args.listen or ["tcp/0.0.0.0:7447"])]
+    peers = [check_endpoint(e) for e in args.connect]
+    extra, how = {}, "open: any client may join (give --auth FLEET.json to admit one run's processes only)"
     if args.auth:
         import tempfile
 
         from voronav.world.auth import FleetAuth
 
         auth = FleetAuth.from_file(args.auth)
-        extra = auth.router_config(Path(tempfile.mkdtemp(prefix="voronav-router-")) / "users.txt")
+        for e in peers:
+            if not e.startswith("tls/"):
+                raise VoronavError(f"--connect {e}: routers that check logins join each other over tls/ (mutual TLS "
+                                   f"with the run's router certificate; a tcp/ link could not tell this router whom "
+                                   f"it joined): give --connect tls/HOST:PORT, where the other router has "
+                                   f"--listen tls/...")
+        if peers or any(e.startswith("tls/") for e in listen):
+            auth.require_tls("joining another router (a tls/ endpoint)")
+        extra = auth.router_config(Path(tempfile.mkdtemp(prefix="voronav-router-")))
         how = f"authenticated: run {auth.run} only, {len(auth.agents)} robots, each process to its role"
-    peers = [check_endpoint(e) for e in args.connect]
+        if auth.tls is not None:
+            how += "; other routers of the run by its certificate on tls/ links"
+    else:
+        for e in [*listen, *peers]:
+            if e.startswith("tls/"):
+                raise VoronavError(f"{e}: a tls/ endpoint is for routers that check logins (their certificate is in "
+                                   f"the fleet file): give --auth FLEET.json")
+    extra["listen/endpoints"] = json.dumps(listen)
     if peers:
-        extra = {**(extra or {}), "connect/endpoints": json.dumps(peers)}
+        extra["connect/endpoints"] = json.dumps(peers)
     stop = _install_stop()
     try:
-        session = zenoh.open(zenoh_config(mode="router", listen=args.listen, extra=extra))
-    except zenoh.ZError as exc:  # zenoh says why (port taken, bad address)
-        raise RunNotMadeError(f"cannot listen on {args.listen}: {zenoh_reason(exc)}") from None
+        session = zenoh.open(zenoh_config(mode="router", extra=extra))
+    except zenoh.ZError as exc:  # zenoh says why (port taken, bad address, a certificate it cannot read)
+        raise RunNotMadeError(f"cannot listen on {', '.join(listen)}: {zenoh_reason(exc)}") from None
     with session:
         joined = f", joining {', '.join(peers)}" if peers else ""
-        print(f"voronav router: listening on {args.listen}{joined}, {how} (Ctrl-C to stop)", flush=True)
+        print(f"voronav router: listening on {', '.join(listen)}{joined}, {how} (Ctrl-C to stop)", flush=True)
         while not stop.wait(0.5):
             pass
     return 0
@@ -605,8 +622,9 @@ def cmd_auth_new(args: argparse.Namespace) -> int:
     from voronav.world.auth import FleetAuth
 
     path = FleetAuth.new(args.run, range(args.agents)).to_file(args.output)
-    print(f"wrote {path} (run {args.run}, robots 0..{args.agents - 1}; readable by you only): serve it with "
-          f"`voronav router --auth {path}` and run with `voronav run ... --connect ENDPOINT --auth {path}`")
+    print(f"wrote {path} (run {args.run}, robots 0..{args.agents - 1}, a router certificate; readable by you only): "
+          f"serve it with `voronav router --auth {path}` (other machines' routers join over tls/) and run with "
+          f"`voronav run ... --connect ENDPOINT --auth {path}`")
     return EXIT_MADE
 
 
@@ -834,18 +852,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_animate)
 
     p = sub.add_parser("router", help="a Zenoh router for runs spread over several machines")
-    p.add_argument("--listen", default="tcp/0.0.0.0:7447", metavar="ENDPOINT",
-                   help="where to listen (default tcp/0.0.0.0:7447)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="where to listen (repeatable; default tcp/0.0.0.0:7447); with --auth a tls/ endpoint admits "
+                   "the run's other routers by their certificate")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="another machine's router to join (repeatable): the routers relay to each other, so each "
-                   "machine's processes connect to their own")
+                   "machine's processes connect to their own; with --auth it is a tls/ endpoint")
     p.add_argument("--auth", metavar="FLEET.json", help="admit only this fleet file's run, each process to what "
                    "its role may do (`voronav auth new`)")
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("auth", help="credentials for an authenticated bus")
     asub = p.add_subparsers(dest="auth_command", required=True)
-    q = asub.add_parser("new", help="a fleet auth file: a run id, its robots, a password per process (owner-only)")
+    q = asub.add_parser("new", help="a fleet auth file: a run id, its robots, a password per process and the run's "
+                        "router certificate (owner-only)")
     q.add_argument("--run", required=True, help="the run id the file is for")
     q.add_argument("--agents", type=_positive_int, required=True, help="robots 0..N-1")
     q.add_argument("-o", "--output", required=True, metavar="FLEET.json", help="where to write it")

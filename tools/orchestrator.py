@@ -75,14 +75,14 @@ def free_port() -> int:
 
 
 def open_router(attempts: int = 5, *, auth: FleetAuth | None = None,
-                dictionary: Path | None = None) -> tuple[zenoh.Session, str]:
+                folder: Path | None = None) -> tuple[zenoh.Session, str]:
     """An embedded Zenoh router listening on a free loopback port, and its endpoint. With ``auth`` it admits only
-    that run's processes, each to what its role may do (``world/auth.py``); ``dictionary`` is where the router's
-    password file goes (owner-only)."""
+    that run's processes, each to what its role may do (``world/auth.py``); ``folder`` is where the router's
+    password file goes (``zenoh-users.txt``, owner-only)."""
     last: Exception | None = None
     extra = None
     if auth is not None:
-        extra = auth.router_config(dictionary if dictionary is not None else _private_file("zenoh-users.txt"))
+        extra = auth.router_config(folder if folder is not None else _private_folder(), peering=False)
     for _ in range(attempts):
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         try:
@@ -92,11 +92,11 @@ def open_router(attempts: int = 5, *, auth: FleetAuth | None = None,
     raise BusError(f"cannot open an embedded Zenoh router on 127.0.0.1: {zenoh_reason(last) if last else '?'}")
 
 
-def _private_file(name: str) -> Path:
-    """A path in a new folder only this user can read."""
+def _private_folder() -> Path:
+    """A new folder only this user can read."""
     import tempfile
 
-    return Path(tempfile.mkdtemp(prefix="voronav-")) / name
+    return Path(tempfile.mkdtemp(prefix="voronav-"))
 
 
 def default_run_id(sc: Scenario) -> str:
@@ -294,7 +294,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     else:
         if auth is None and not opts.open_bus:
             auth = FleetAuth.new(run, [a.id for a in sc.agents])
-        router, endpoint = open_router(auth=auth, dictionary=logs / "zenoh-users.txt")
+        router, endpoint = open_router(auth=auth, folder=logs)
         session = router
 
     def creds(role: str) -> dict[str, str] | None:

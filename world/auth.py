@@ -13,11 +13,20 @@ deny``):
 * ``orchestrator`` watches the result, the progress and the agents' liveliness; ``observer`` may read everything
   (subscribe, corridor states, scenario) and write nothing.
 
-A fleet file (``voronav auth new``) holds the run id, its robot ids and every role's password; ``voronav router
---auth FILE`` serves it and ``voronav run --connect ... --auth FILE`` (or a process started by hand with
-``--auth``) logs in with it. The orchestrator hands each child only its own credentials, in its environment
-(``VORONAV_ZENOH_USER``/``VORONAV_ZENOH_PASSWORD``), never on its command line. Without credentials a process
-connects unauthenticated, which only an open router accepts.
+A fleet file (``voronav auth new``) holds the run id, its robot ids, every role's password and the run's router
+certificate; ``voronav router --auth FILE`` serves it and ``voronav run --connect ... --auth FILE`` (or a process
+started by hand with ``--auth``) logs in with it. The orchestrator hands each child only its own credentials, in
+its environment (``VORONAV_ZENOH_USER``/``VORONAV_ZENOH_PASSWORD``), never on its command line. Without
+credentials a process connects unauthenticated, which only an open router accepts.
+
+**Routers that check logins admit each other by certificate.** A router of one machine joins another's over a
+``tls/`` link with mutual TLS: both ends show the run's router certificate, signed by a certificate authority made
+for the run alone (its key is discarded once the certificate is signed), and each end's access control lets a link
+whose certificate names the run's routers (``cert_common_names``) relay the run's keys, and nothing else. A Zenoh
+login (``usrpwd``) is checked only by the end that accepts a link, so it cannot tell the joining router who it
+joined; a certificate is checked by both. Each router still checks its own machine's processes by their logins, so
+a robot on machine B may publish only its own step key, wherever the message is delivered: the routers trust each
+other's checks, and nobody without the fleet file can be a router of the run.
 """
 
 from __future__ import annotations
@@ -34,7 +43,11 @@ from voronav.world.keys import Keys, check_run_id
 USER_ENV = "VORONAV_ZENOH_USER"
 PASSWORD_ENV = "VORONAV_ZENOH_PASSWORD"
 FORMAT = "voronav-fleet-auth/1"
-ROLES = ("world", "service", "orchestrator", "observer")
+ROLES = ("world", "service", "orchestrator", "observer", "router")  # "router": a joining router's login
+# every kind of message a link may carry, for the routers' relay rules
+ALL_MESSAGES = ("put", "delete", "declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token",
+                "declare_liveliness_subscriber", "liveliness_query")
+CERT_DAYS = 400
 
 
 class AuthError(VoronavError):
@@ -45,6 +58,50 @@ def agent_role(robot: int) -> str:
     return f"agent-{int(robot)}"
 
 
+def router_common_name(run: str) -> str:
+    """The common name of a run's router certificate, which the routers' access control admits."""
+    return f"voronav-router-{run}"
+
+
+def make_router_tls(run: str) -> dict[str, str]:
+    """A certificate authority for ``run`` alone and one router certificate it signs (EC P-256, PEM): the ``ca``
+    certificate, the router's ``cert`` and its ``key``. The authority's key is not kept: no other certificate
+    can be made for the run."""
+    import datetime
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    now = datetime.datetime.now(datetime.UTC)
+    start, end = now - datetime.timedelta(hours=1), now + datetime.timedelta(days=CERT_DAYS)
+
+    def name(cn: str) -> x509.Name:
+        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca_name = name(f"voronav fleet CA of run {run}")
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                       content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                       key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    cn = router_common_name(run)
+    cert = (x509.CertificateBuilder().subject_name(name(cn)).issuer_name(ca_name).public_key(key.public_key())
+            .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.SubjectAlternativeName([x509.DNSName(cn)]), critical=False)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    pem = serialization.Encoding.PEM
+    return {"ca": ca.public_bytes(pem).decode(), "cert": cert.public_bytes(pem).decode(),
+            "key": key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()).decode()}
+
+
 @dataclass(frozen=True)
 class FleetAuth:
     """The credentials of one run's processes (see the module docstring)."""
@@ -52,12 +109,14 @@ class FleetAuth:
     run: str
     agents: tuple[int, ...]
     passwords: dict[str, str]  # role (also the Zenoh user name) -> password
+    tls: dict[str, str] | None = None  # the run's router certificate (make_router_tls); None in older files
 
     @staticmethod
     def new(run: str, agents) -> FleetAuth:
         ids = tuple(sorted({int(a) for a in agents}))
         roles = [*ROLES, *(agent_role(a) for a in ids)]
-        return FleetAuth(check_run_id(run), ids, {r: secrets.token_urlsafe(18) for r in roles})
+        run = check_run_id(run)
+        return FleetAuth(run, ids, {r: secrets.token_urlsafe(18) for r in roles}, make_router_tls(run))
 
     # ------------------------------------------------------------------ files
     def to_file(self, path: str | Path) -> Path:
@@ -67,7 +126,7 @@ class FleetAuth:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as f:
             json.dump({"format": FORMAT, "run": self.run, "agents": list(self.agents),
-                       "passwords": self.passwords}, f, indent=1)
+                       "passwords": self.passwords, **({"tls": self.tls} if self.tls else {})}, f, indent=1)
         return path
 
     @staticmethod
@@ -83,9 +142,12 @@ class FleetAuth:
             agents = tuple(int(a) for a in d["agents"])
             pw = {str(k): str(v) for k, v in dict(d["passwords"]).items()}
             run = check_run_id(str(d["run"]))
+            tls = d.get("tls")
+            if tls is not None:
+                tls = {part: str(tls[part]) for part in ("ca", "cert", "key")}
         except (KeyError, TypeError, ValueError) as exc:
             raise AuthError(f"{path}: malformed fleet auth file: {exc}") from None
-        return FleetAuth(run, agents, pw)
+        return FleetAuth(run, agents, pw, tls)
 
     def credentials(self, role: str) -> tuple[str, str]:
         if role not in self.passwords:
@@ -110,7 +172,8 @@ class FleetAuth:
         policies: list[dict] = []
         subjects: list[dict] = []
 
-        def role(name: str, ingress: dict[str, list[str]], egress: dict[str, list[str]]) -> None:
+        def role(name: str, ingress: dict[str, list[str]], egress: dict[str, list[str]],
+                 subject: dict | None = None) -> None:
             ids = []
             for flow, allowed in (("ingress", ingress), ("egress", egress)):
                 for message, key_exprs in allowed.items():
@@ -118,7 +181,7 @@ class FleetAuth:
                     rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": [message],
                                   "key_exprs": key_exprs})
                     ids.append(rid)
-            subjects.append({"id": name, "usernames": [name]})
+            subjects.append({"id": name, **(subject or {"usernames": [name]})})
             policies.append({"rules": ids, "subjects": [name]})
 
         for a in self.agents:
@@ -151,20 +214,45 @@ class FleetAuth:
               "declare_liveliness_subscriber": [f"{r}/alive/**"], "liveliness_query": [f"{r}/alive/**"]},
              {"put": [f"{r}/**"], "reply": [f"{r}/reservation/corridor/**", k.scenario],
               "liveliness_token": [f"{r}/alive/**"]})
+        if self.tls is not None:  # another machine's router: relays the run's keys both ways, by its certificate
+            relay = {m: [f"{r}/**"] for m in ALL_MESSAGES}
+            role("routers", relay, relay, {"cert_common_names": [router_common_name(self.run)]})
         return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
                 "policies": policies}
 
-    def router_config(self, dictionary_file: str | Path) -> dict[str, str]:
-        """JSON5 values for a router's config keys: authentication with ``dictionary_file`` (written here,
-        owner-only) and the access control."""
-        path = Path(dictionary_file)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write(self.dictionary())
-        router_pw = secrets.token_urlsafe(18)
-        return {"transport/auth/usrpwd": json.dumps({"user": "router", "password": router_pw,
-                                                     "dictionary_file": str(path.absolute())}),
+    def router_config(self, folder: str | Path, *, peering: bool = True) -> dict[str, str]:
+        """JSON5 values for a router's config keys: authentication with a dictionary, with ``peering`` the run's
+        router certificate for ``tls/`` links to other routers (mutual TLS), and the access control. The
+        dictionary (``zenoh-users.txt``) and the certificate files are written into ``folder``, owner-only."""
+        folder = Path(folder).absolute()
+
+        def secret(name: str, text: str) -> str:
+            fd = os.open(folder / name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            return str(folder / name)
+
+        user, pw = ("router", self.passwords["router"]) if "router" in self.passwords else \
+            ("router", secrets.token_urlsafe(18))  # an older file: this router cannot join another
+        conf = {"transport/auth/usrpwd": json.dumps({"user": user, "password": pw,
+                                                     "dictionary_file": secret("zenoh-users.txt", self.dictionary())}),
                 "access_control": json.dumps(self.acl())}
+        if peering and self.tls is not None:
+            cert, key = secret("router.pem", self.tls["cert"]), secret("router-key.pem", self.tls["key"])
+            conf["transport/link/tls"] = json.dumps({
+                "root_ca_certificate": secret("ca.pem", self.tls["ca"]), "enable_mtls": True,
+                "listen_certificate": cert, "listen_private_key": key,
+                "connect_certificate": cert, "connect_private_key": key,
+                # a router is known by its certificate's name, not by an address: the routers' machines may be
+                # reached by any address
+                "verify_name_on_connect": False})
+        return conf
+
+    def require_tls(self, why: str) -> None:
+        """Raise, naming ``why``, when this fleet file holds no router certificate (made by an older voronav)."""
+        if self.tls is None:
+            raise AuthError(f"{why} needs the run's router certificate, and this fleet file (run {self.run}) has "
+                            f"none: an older voronav made it; make a new one with `voronav auth new`")
 
 
 def credentials_from_env() -> tuple[str, str] | None:

@@ -1,7 +1,8 @@
 """One fleet across two "machines": two network namespaces the test makes, joined by a veth pair, the world, the
 service and half the robots on one side and the other half on the other; on the open bus a ``voronav router`` in
-each (the second joins the first), on the authenticated bus one router that checks every process. These are
-docs/runtime.md's several-machines recipes, command for command.
+each (the second joins the first); on the authenticated bus either one router that checks every process, or a
+router in each that checks its own machine's processes, the two joined by mutual TLS with the run's router
+certificate. These are docs/runtime.md's several-machines recipes, command for command.
 
 Needs root (or CAP_NET_ADMIN) and ``ip``; skipped with the reason where namespaces cannot be made.
 """
@@ -23,6 +24,7 @@ from voronav.world.scenario import load_scenario
 
 ROOM = Path(__file__).resolve().parent.parent / "data" / "e2e_room.toml"
 PORT = 7447
+ROUTERS_PORT = 7448  # where a router that checks logins admits the run's other routers (tls/)
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
@@ -84,10 +86,12 @@ def _wait_for_line(log: Path, text: str, timeout: float) -> None:
     raise AssertionError(f"{log.name} never said {text!r}: {log.read_text() if log.exists() else '(no log)'}")
 
 
-@pytest.mark.parametrize("auth", [True, False], ids=["authenticated-one-router", "open-two-routers"])
-def test_one_fleet_across_two_network_namespaces(machines, tmp_path, auth):
+@pytest.mark.parametrize("auth, two_routers", [(True, False), (False, True), (True, True)],
+                         ids=["authenticated-one-router", "open-two-routers", "authenticated-two-routers"])
+def test_one_fleet_across_two_network_namespaces(machines, tmp_path, auth, two_routers):
     """Open bus: a router on each machine, B's joining A's, each robot on its own machine's router. Authenticated
-    bus: one router (on A) that checks every process; B's robots connect to it across the link."""
+    bus with one router (on A) that checks every process; B's robots connect to it across the link. Authenticated
+    bus with two: each checks its own machine's processes, B's joins A's over tls/ with the run's certificate."""
     sc = load_scenario(ROOM)
     n = len(sc.agents)
     assert n >= 2
@@ -102,10 +106,13 @@ def test_one_fleet_across_two_network_namespaces(machines, tmp_path, auth):
         login = ["--auth", str(fleet)]
     try:
         # machine A: its router, the world (which records the run) and the reservation service, robots 0..n/2-1
-        kids.spawn("router-a", ["router", "--listen", on_a, *login], prefix=a)
+        routers_a = f"tls/{machines.addr_a}:{ROUTERS_PORT}"
+        kids.spawn("router-a", ["router", "--listen", on_a, *(["--listen", routers_a] if auth and two_routers else []),
+                                *login], prefix=a)
         _wait_for_line(tmp_path / "router-a.log", "listening", 30)
-        if not auth:  # machine B: its router joins A's; robots n/2..n-1 connect to B's router only
-            kids.spawn("router-b", ["router", "--listen", on_b, "--connect", on_a], prefix=b)
+        if two_routers:  # machine B: its router joins A's; robots n/2..n-1 connect to B's router only
+            kids.spawn("router-b", ["router", "--listen", on_b, "--connect", routers_a if auth else on_a, *login],
+                       prefix=b)
             _wait_for_line(tmp_path / "router-b.log", "listening", 30)
         else:
             on_b = on_a  # the one router checks every login
