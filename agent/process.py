@@ -13,6 +13,7 @@ the network: reservation requests go out with the reply and their answers come w
 from __future__ import annotations
 
 import ctypes
+import json
 import queue
 import threading
 import time
@@ -48,6 +49,9 @@ def _trim_heap() -> None:
         pass
 
 
+CPU_LINE = "voronav agent cpu:"  # the last line of an agent's log: its CPU split (``voronav bench runtime``)
+
+
 class AgentShell:
     """The agent's Zenoh side around an AgentStepper (see the module docstring)."""
 
@@ -75,6 +79,9 @@ class AgentShell:
         self.cell_subs: dict[tuple[int, int], object] = {}
         self.inline = info.delivery == "tick"  # my beacons ride in my ticks: no cell subscriptions
         self.missed_cells = 0
+        # CPU seconds of this process: before its first tick (imports, lattice, goal field), its main thread in
+        # the core's steps, and all of it while it answered ticks (the rest: decoding, encoding, Zenoh's threads)
+        self.cpu = {"setup_s": None, "core_s": 0.0, "run_s": 0.0, "ticks": 0}
         self.stop = threading.Event()
         self.pub = session.declare_publisher(keys.step(self.robot), congestion_control=zenoh.CongestionControl.BLOCK)
         self.tick_sub = session.declare_subscriber(keys.tick(self.robot), self._on_tick)
@@ -192,16 +199,24 @@ class AgentShell:
 
     def run(self) -> int:
         """Answer ticks until the run ends; exit code 0."""
+        cpu = self.cpu
         while True:
             tick = self._next_tick()
             if tick is None:
                 break
+            if cpu["setup_s"] is None:
+                cpu["setup_s"] = time.process_time()
             beacons = self._beacons_for(tick)
+            c0 = time.thread_time()
             reply = self.stepper.step(tick, beacons)
+            cpu["core_s"] += time.thread_time() - c0
+            cpu["ticks"] += 1
             # subscriptions first, then the reply on the same link: the router has the new cells before the
             # world, answered, publishes the next tick's batches
             self._resubscribe(tick.state.x, tick.state.y)
             self.pub.put(encode(reply))
+        if cpu["setup_s"] is not None:
+            cpu["run_s"] = time.process_time() - cpu["setup_s"]
         return 0
 
     def close(self) -> None:
@@ -213,6 +228,7 @@ class AgentShell:
         if self.inbox.total or self.missed_cells:
             self.log(f"voronav agent {self.robot}: dropped {dict(self.inbox.dropped)}, "
                      f"missed cell batches {self.missed_cells}")
+        self.log(f"{CPU_LINE} {json.dumps(self.cpu)}")
 
 
 def run_agent(robot: int, run: str, connect: str, *, timeout: float = WORLD_WAIT,

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import statistics
@@ -241,6 +242,28 @@ def _runtime_row(count: int, sc, fr, bench_wall: float) -> dict:
             "mcap": s.get("mcap")}
 
 
+def agent_cpu(logs: Path) -> dict:
+    """The median robot process's CPU split from its log's last line (``agent/process.py``): set-up s before
+    its first tick, and per tick its core's ms and the rest's (decoding, encoding, Zenoh's threads)."""
+    from voronav.agent.process import CPU_LINE
+
+    setup, core, rest = [], [], []
+    for log in sorted(Path(logs).glob("agent-*.log")):
+        try:
+            lines = [ln for ln in log.read_text(errors="replace").splitlines() if ln.startswith(CPU_LINE)]
+            d = json.loads(lines[-1][len(CPU_LINE):]) if lines else None
+        except (OSError, ValueError):
+            d = None
+        if not isinstance(d, dict) or not d.get("ticks") or d.get("setup_s") is None:
+            continue
+        setup.append(float(d["setup_s"]))
+        core.append(1e3 * float(d["core_s"]) / d["ticks"])
+        rest.append(1e3 * (float(d["run_s"]) - float(d["core_s"])) / d["ticks"])
+    med = (lambda xs: float(np.median(xs)) if xs else None)  # noqa: E731
+    return {"agent_setup_cpu_s": med(setup), "agent_core_cpu_ms": med(core), "agent_rest_cpu_ms": med(rest),
+            "agent_cpu_reports": len(core)}
+
+
 def _cpu_s() -> tuple[float, float]:
     """(this process's, its reaped children's) user + system CPU seconds."""
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -352,6 +375,9 @@ def bench_runtime(counts: list[int] | tuple[int, ...] = RUNTIME_COUNTS, *, mode:
                    world_bytes_per_robot_tick=(fr.summary.get("world_put_bytes") / robot_ticks)
                    if robot_ticks else None)
         row["logs"] = str(mcap.with_suffix(".logs"))
+        row.update(agent_cpu(mcap.with_suffix(".logs")))
+        world_cpu = fr.summary.get("world_cpu_s")
+        row["world_cpu_ms"] = (1e3 * world_cpu / robot_ticks) if robot_ticks and world_cpu is not None else None
         row["min_mem_available_mb"] = None if guard.lowest is None else round(guard.lowest)
         if guard.tripped is not None:
             row.update(ok=False, error=f"aborted: available memory fell to {guard.tripped:.0f} MB "
@@ -445,8 +471,14 @@ def format_runtime(result: dict) -> str:
     lines.append("  w/sim: wall s per sim s with start-up; steady: without the wait until all were live;")
     lines.append("  zt: Zenoh's threads per child (zenoh: its defaults; one: a single worker); live s: first spawn "
                  "to every agent live; memory: peak sampled MB per agent process")
-    lines.append("  CPU ms: every process's CPU (router, world, service, robots) per robot-tick; msg: messages the "
-                 "world publishes per robot-tick")
+    lines.append("  CPU ms: every process's CPU (router, world, service, robots, set-up included) per robot-tick; "
+                 "msg: messages the world publishes per robot-tick")
+    lines.append(f"  {'agents':>6}  CPU per robot-tick, ms: median robot's core, its rest (decode, encode, Zenoh), "
+                 f"the world's share; median robot set-up CPU s")
+    for r in result["rows"]:
+        lines.append(f"  {r['agents']:>6}  core {f(r.get('agent_core_cpu_ms'), '.3f')}  rest "
+                     f"{f(r.get('agent_rest_cpu_ms'), '.3f')}  world {f(r.get('world_cpu_ms'), '.3f')}  set-up "
+                     f"{f(r.get('agent_setup_cpu_s'), '.2f')} s  ({r.get('agent_cpu_reports', 0)} robots reported)")
     lines += _target_lines(runtime_verdicts(result))
     if result.get("workdir"):
         lines.append(f"recordings and logs kept in {result['workdir']}")

@@ -507,6 +507,38 @@ def encode(msg) -> bytes:
     return msgpack.packb([PROTOCOL_VERSION, msg.TAG, *_pack(msg)], use_bin_type=True)
 
 
+def _array_header(n: int) -> bytes:
+    """msgpack's header of an array of ``n`` items (the shortest form, as msgpack writes it)."""
+    if n < 16:
+        return bytes([0x90 | n])
+    if n < 0x10000:
+        return b"\xdc" + n.to_bytes(2, "big")
+    return b"\xdd" + n.to_bytes(4, "big")
+
+
+def encode_tick(tick: Tick, memo: dict[int, tuple[Beacon, bytes]]) -> bytes:
+    """``encode(tick)``, the same bytes, with each delivered beacon packed once per ``memo``: a tick's beacons go
+    to every robot near their sender, so the world packs each once, not once per receiver. ``memo`` maps a
+    beacon's id to (the beacon, its packed fields); keep one per tick."""
+    parts = [_array_header(2 + len(_PLAN[Tick])), msgpack.packb(PROTOCOL_VERSION), msgpack.packb(Tick.TAG)]
+    for name, nested in _PLAN[Tick]:
+        value = getattr(tick, name)
+        if name == "delivered":
+            parts.append(_array_header(len(value)))
+            for b in value:
+                got = memo.get(id(b))
+                if got is None or got[0] is not b:
+                    got = memo[id(b)] = (b, msgpack.packb(_pack(b), use_bin_type=True))
+                parts.append(got[1])
+            continue
+        if nested == 1:
+            value = _pack(value)
+        elif nested == 2:
+            value = [_pack(v) for v in value]
+        parts.append(msgpack.packb(value, use_bin_type=True))
+    return b"".join(parts)
+
+
 def decode(data: bytes, expected: type | None = None):
     """The message in ``data``; MessageError naming what is wrong when it is malformed or not ``expected``."""
     try:

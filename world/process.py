@@ -47,6 +47,7 @@ from voronav.world.messages import (
     StepReply,
     check_in_run,
     encode,
+    encode_tick,
 )
 from voronav.world.recording import scene_every
 from voronav.world.scenario import Scenario, scenario_to_dict
@@ -319,8 +320,9 @@ class WorldShell:
             if not inline:
                 for (cx, cy), batch in d.batches.items():
                     self._to_robots(self.keys.cell(cx, cy), encode(batch))
+            packed: dict = {}  # each beacon of this tick packed once, for every robot it goes to
             for rid in fleet.live_robots():
-                self._to_robots(self.keys.tick(rid), encode(fleet.tick_for(rid, d, inline=inline)))
+                self._to_robots(self.keys.tick(rid), encode_tick(fleet.tick_for(rid, d, inline=inline), packed))
                 self.robot_ticks += 1
             deadline = start + (d.tick + 1) * fleet.dt if realtime else None
             t1 = time.perf_counter()

@@ -71,6 +71,16 @@ def test_env1_ten_agents_as_processes_succeed(env1_runs):
     assert "success rate" in out  # the summary table is printed
 
 
+def test_every_robot_process_reports_its_cpu_split(env1_runs):
+    """The last line of each agent's log is its CPU split, which `voronav bench runtime` prints per robot-tick."""
+    from voronav.tools.bench import agent_cpu
+
+    doc, mcap, _ = env1_runs[1]
+    cpu = agent_cpu(mcap.parent / "a.logs")
+    assert cpu["agent_cpu_reports"] == doc["agents"] == 10
+    assert cpu["agent_setup_cpu_s"] > 0 and cpu["agent_core_cpu_ms"] > 0 and cpu["agent_rest_cpu_ms"] > 0
+
+
 def test_report_recomputes_what_run_printed(env1_runs):
     doc, mcap, _ = env1_runs[0]
     proc = voronav("report", str(mcap), "--json")

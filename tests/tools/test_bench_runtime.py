@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from voronav.tools.bench import RUNTIME_TARGETS, format_runtime, runtime_verdicts
+from voronav.agent.process import CPU_LINE
+from voronav.tools.bench import RUNTIME_TARGETS, agent_cpu, format_runtime, runtime_verdicts
 
 
 def _row(agents: int, env: str, **kw) -> dict:
@@ -74,3 +75,19 @@ def test_the_inprocess_bench_measures_a_small_run_in_a_process_of_its_own() -> N
                               "error": "_ArrayMemoryError: Unable to allocate 10.2 MiB"}])
     assert "1000 warehouse  FAILED after 812 s: _ArrayMemoryError" in format_inprocess(oom)
     assert inprocess_verdicts(oom)[1][1] is False
+
+
+def test_the_median_robots_cpu_split_comes_from_the_agents_logs(tmp_path) -> None:
+    for i, (setup, core, run, ticks) in enumerate([(1.0, 0.2, 0.5, 100), (3.0, 0.4, 0.6, 100), (2.0, 0.3, 0.9, 100)]):
+        (tmp_path / f"agent-{i}.log").write_text(f"something else\n{CPU_LINE} "
+                                                 f'{{"setup_s": {setup}, "core_s": {core}, "run_s": {run}, '
+                                                 f'"ticks": {ticks}}}\n')
+    (tmp_path / "agent-7.log").write_text("voronav agent 7: Traceback ...\n")  # died before reporting
+    (tmp_path / "agent-8.log").write_text(f"{CPU_LINE} {{not json\n")
+    cpu = agent_cpu(tmp_path)
+    assert cpu["agent_cpu_reports"] == 3
+    assert cpu["agent_setup_cpu_s"] == 2.0
+    assert abs(cpu["agent_core_cpu_ms"] - 3.0) < 1e-9 and abs(cpu["agent_rest_cpu_ms"] - 3.0) < 1e-9
+    assert agent_cpu(tmp_path / "none")["agent_cpu_reports"] == 0
+    text = format_runtime({**_result(), "rows": [_row(10, "env1", **cpu, world_cpu_ms=0.5)]})
+    assert "core 3.000  rest 3.000  world 0.500  set-up 2.00 s  (3 robots reported)" in text

@@ -186,3 +186,22 @@ def test_run_summary_round_trips_through_its_dict(ok, arrived, sr, extra):
     assert RunSummary.from_dict(s.to_dict()) == s
     with pytest.raises(MessageError, match="run summary: missing 'ok'"):
         RunSummary.from_dict({"arrived": 3})
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), extra=st.sampled_from([0, 1, 14, 15, 16, 40]))
+def test_a_tick_encoded_with_its_beacons_packed_once_is_the_same_bytes(data, extra):
+    """The world packs each beacon of a tick once for all its receivers (encode_tick): the bytes must be
+    encode()'s, whatever the beacons, however many (msgpack's array header changes form at 16), and with a memo
+    shared by the ticks of every robot."""
+    from voronav.world.messages import Beacon, Tick, encode_tick
+
+    tick = data.draw(_message_strategy(Tick))
+    more = data.draw(st.lists(_message_strategy(Beacon), min_size=extra, max_size=extra))
+    tick = Tick(tick.robot, tick.tick, tick.t, tick.state, tick.cells, tick.beacons, tick.replies,
+                tick.delivered + more)
+    memo: dict = {}
+    assert encode_tick(tick, memo) == encode(tick)
+    other = Tick((tick.robot + 1) % 2**63, tick.tick, tick.t, tick.state, [], len(more), [], more[::-1])
+    assert encode_tick(other, memo) == encode(other)  # the same beacons, packed by the first tick
+    assert decode(encode_tick(other, memo), Tick) == other
