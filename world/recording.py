@@ -41,7 +41,6 @@ the ``/robot/<id>/step`` topics, ``/world/events`` in msgpack, and no ``/robot/<
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Mapping
 from functools import cache
@@ -50,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import msgspec
 import numpy as np
 from mcap.writer import Writer
 
@@ -114,23 +114,24 @@ def _pack(obj: Any) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
 
-def _finite(obj: Any) -> Any:
-    """``obj`` with NaN and infinities replaced by None: JSON has no such numbers (Foxglove would reject the
-    message), and a recording should not die of one odd value."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
+def _plain(obj: Any) -> Any:
+    """numpy scalars and arrays as the Python values JSON takes (the encoder's hook for what it does not know)."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise NotImplementedError(f"cannot record a {type(obj).__name__} as JSON")
+
+
+# msgspec's JSON encoder: the same JSON as json.dumps(separators=(",", ":")) up to how a float is spelled (1e-05
+# is 0.00001), at a ninth of its cost (the world of a process fleet spent an eighth of its CPU in json.dumps).
+# NaN and infinities become null: JSON has no such numbers (Foxglove would reject the message), and a recording
+# should not die of one odd value.
+_JSON = msgspec.json.Encoder(enc_hook=_plain)
 
 
 def _dumps(obj: Any) -> bytes:
-    try:
-        return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
-    except ValueError:  # a NaN or infinity somewhere: rare, so only then pay for the walk
-        return json.dumps(_finite(obj), separators=(",", ":")).encode()
+    return _JSON.encode(obj)
 
 
 def scene_every(dt: float) -> int:

@@ -234,6 +234,21 @@ def test_nan_is_written_as_null():
     assert recording._dumps({"a": 0.1}) == b'{"a":0.1}'
 
 
+def test_recorded_json_is_what_json_dumps_reads_back_as():
+    """The recording's JSON encoder (msgspec) against the standard library's: the same values back, numpy
+    scalars as numbers, and a clear error for what JSON cannot hold."""
+    import json
+
+    import numpy as np
+
+    obj = {"x": 1e-05, "y": [1e22, -0.0, 2.5], "n": np.float64(0.25), "k": np.int64(7), "f": np.float32(0.5),
+           "a": np.array([1.0, 2.0]), "s": "é", 3: None, "t": (1, 2), "b": True}
+    want = json.loads(json.dumps({k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in obj.items()}))
+    assert json.loads(recording._dumps(obj)) == want
+    with pytest.raises(NotImplementedError, match="cannot record a object as JSON"):
+        recording._dumps({"bad": object()})
+
+
 def test_robot_of_topic():
     assert robot_of_topic("/robot/12/step") == (12, "step")
     assert robot_of_topic(recording.robot_state_topic(3)) == (3, "state")
