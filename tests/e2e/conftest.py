@@ -33,6 +33,16 @@ def child_pids(pid: int) -> list[int]:
     return out
 
 
+def wait_for_line(log: Path, text: str, timeout: float) -> None:
+    """Poll a child's log until it says ``text`` (bounded by ``timeout`` s)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:  # polling the log, bounded
+        if log.exists() and text in log.read_text():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{log.name} never said {text!r}: {log.read_text() if log.exists() else '(no log)'}")
+
+
 def alive(pid: int) -> bool:
     """True while ``pid`` exists and is not a zombie."""
     try:

@@ -13,11 +13,11 @@ import json
 import secrets
 import shutil
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.e2e.conftest import wait_for_line
 from voronav.tools.orchestrator import Children
 from voronav.world.auth import FleetAuth
 from voronav.world.scenario import load_scenario
@@ -77,15 +77,6 @@ def machines():
     m.close()
 
 
-def _wait_for_line(log: Path, text: str, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:  # polling the log, bounded
-        if log.exists() and text in log.read_text():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"{log.name} never said {text!r}: {log.read_text() if log.exists() else '(no log)'}")
-
-
 @pytest.mark.parametrize("auth, two_routers", [(True, False), (False, True), (True, True)],
                          ids=["authenticated-one-router", "open-two-routers", "authenticated-two-routers"])
 def test_one_fleet_across_two_network_namespaces(machines, tmp_path, auth, two_routers):
@@ -109,11 +100,11 @@ def test_one_fleet_across_two_network_namespaces(machines, tmp_path, auth, two_r
         routers_a = f"tls/{machines.addr_a}:{ROUTERS_PORT}"
         kids.spawn("router-a", ["router", "--listen", on_a, *(["--listen", routers_a] if auth and two_routers else []),
                                 *login], prefix=a)
-        _wait_for_line(tmp_path / "router-a.log", "listening", 30)
+        wait_for_line(tmp_path / "router-a.log", "listening", 30)
         if two_routers:  # machine B: its router joins A's; robots n/2..n-1 connect to B's router only
             kids.spawn("router-b", ["router", "--listen", on_b, "--connect", routers_a if auth else on_a, *login],
                        prefix=b)
-            _wait_for_line(tmp_path / "router-b.log", "listening", 30)
+            wait_for_line(tmp_path / "router-b.log", "listening", 30)
         else:
             on_b = on_a  # the one router checks every login
         common = ["--run", run, *login]

@@ -10,44 +10,16 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
-from voronav.tools.orchestrator import child_env, free_port
+from tests.e2e.conftest import wait_for_line
+from voronav.tools.orchestrator import Children, child_env, free_port
 from voronav.world.auth import FleetAuth
 from voronav.world.bus import open_session
 from voronav.world.keys import Keys
 
 RUN = "peer-test"
-
-
-class Routers:
-    """``voronav router`` processes started by the test, each ended by its pid."""
-
-    def __init__(self, tmp: Path) -> None:
-        self.tmp, self.procs = tmp, []
-
-    def start(self, name: str, *args: str) -> subprocess.Popen:
-        log = open(self.tmp / f"{name}.log", "w")
-        proc = subprocess.Popen([sys.executable, "-m", "voronav", "router", *args], stdout=log,
-                                stderr=subprocess.STDOUT, text=True, env=child_env(), start_new_session=True)
-        self.procs.append(proc)
-        deadline = time.monotonic() + 30
-        while "listening" not in (self.tmp / f"{name}.log").read_text():  # bounded wait for its first line
-            assert proc.poll() is None and time.monotonic() < deadline, (self.tmp / f"{name}.log").read_text()
-            time.sleep(0.05)
-        return proc
-
-    def close(self) -> None:
-        for p in self.procs:
-            p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
 
 
 class Inbox:
@@ -68,10 +40,19 @@ class Inbox:
             return self.cv.wait_for(lambda: any(p == payload for _, p in self.got), timeout)
 
 
+class Routers(Children):
+    """``voronav router`` children (ended by pid), each started once its log says it listens."""
+
+    def start(self, name: str, *args: str) -> None:
+        self.spawn(name, ["router", *args])
+        wait_for_line(self.logs / f"{name}.log", "listening", 30)
+
+
 @pytest.fixture
 def routers(tmp_path):
     r = Routers(tmp_path)
     yield r
+    r.terminate(list(r.procs), grace=10.0)
     r.close()
 
 
