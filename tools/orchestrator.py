@@ -293,7 +293,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
         session = open_session(endpoint, credentials=auth.credentials("orchestrator") if auth else None)
     else:
         if auth is None and not opts.open_bus:
-            auth = FleetAuth.new(run, [a.id for a in sc.agents])
+            auth = FleetAuth.new(run, [a.id for a in sc.agents], routers=False)  # no router joins this one
         router, endpoint = open_router(auth=auth, folder=logs)
         session = router
 

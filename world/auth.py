@@ -112,22 +112,23 @@ class FleetAuth:
     tls: dict[str, str] | None = None  # the run's router certificate (make_router_tls); None in older files
 
     @staticmethod
-    def new(run: str, agents) -> FleetAuth:
+    def new(run: str, agents, *, routers: bool = True) -> FleetAuth:
+        """Fresh credentials for ``run``; with ``routers`` also the run's router certificate (a fleet file for
+        several machines; an embedded router that no other router joins needs none)."""
         ids = tuple(sorted({int(a) for a in agents}))
         roles = [*ROLES, *(agent_role(a) for a in ids)]
         run = check_run_id(run)
-        return FleetAuth(run, ids, {r: secrets.token_urlsafe(18) for r in roles}, make_router_tls(run))
+        return FleetAuth(run, ids, {r: secrets.token_urlsafe(18) for r in roles},
+                         make_router_tls(run) if routers else None)
 
     # ------------------------------------------------------------------ files
     def to_file(self, path: str | Path) -> Path:
         """Write the fleet file, readable by its owner only."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            json.dump({"format": FORMAT, "run": self.run, "agents": list(self.agents),
-                       "passwords": self.passwords, **({"tls": self.tls} if self.tls else {})}, f, indent=1)
-        return path
+        return _write_private(path, json.dumps({"format": FORMAT, "run": self.run, "agents": list(self.agents),
+                                                "passwords": self.passwords,
+                                                **({"tls": self.tls} if self.tls else {})}, indent=1))
 
     @staticmethod
     def from_file(path: str | Path) -> FleetAuth:
@@ -227,14 +228,11 @@ class FleetAuth:
         folder = Path(folder).absolute()
 
         def secret(name: str, text: str) -> str:
-            fd = os.open(folder / name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-            return str(folder / name)
+            return str(_write_private(folder / name, text))
 
-        user, pw = ("router", self.passwords["router"]) if "router" in self.passwords else \
-            ("router", secrets.token_urlsafe(18))  # an older file: this router cannot join another
-        conf = {"transport/auth/usrpwd": json.dumps({"user": user, "password": pw,
+        # the login it joins another router with (an older file has none: that router cannot join another)
+        pw = self.passwords.get("router") or secrets.token_urlsafe(18)
+        conf = {"transport/auth/usrpwd": json.dumps({"user": "router", "password": pw,
                                                      "dictionary_file": secret("zenoh-users.txt", self.dictionary())}),
                 "access_control": json.dumps(self.acl())}
         if peering and self.tls is not None:
@@ -253,6 +251,14 @@ class FleetAuth:
         if self.tls is None:
             raise AuthError(f"{why} needs the run's router certificate, and this fleet file (run {self.run}) has "
                             f"none: an older voronav made it; make a new one with `voronav auth new`")
+
+
+def _write_private(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path``, readable by its owner only."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    return path
 
 
 def credentials_from_env() -> tuple[str, str] | None:
