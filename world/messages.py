@@ -489,10 +489,11 @@ def _nested(typ: str) -> int:
 _PLAN = {cls: [(name, _nested(typ)) for name, typ in _FIELD_TYPES[cls]] for cls in MESSAGE_TYPES}
 
 
-def _pack(msg) -> list:
-    """A message's field values as a msgpack-able list; nested messages become their field lists (no header)."""
+def _pack(msg, plan: list[tuple[str, int]] | None = None) -> list:
+    """A message's field values as a msgpack-able list; nested messages become their field lists (no header).
+    ``plan``: only these of its fields (default all)."""
     out = []
-    for name, nested in _PLAN[type(msg)]:
+    for name, nested in _PLAN[type(msg)] if plan is None else plan:
         value = getattr(msg, name)
         if nested == 1:
             value = _pack(value)
@@ -516,26 +517,22 @@ def _array_header(n: int) -> bytes:
     return b"\xdd" + n.to_bytes(4, "big")
 
 
+_TICK_HEAD = _PLAN[Tick][:-1]  # every field of a Tick but the last, its delivered beacons
+if _PLAN[Tick][-1] != ("delivered", 2) or len(_PLAN[Tick]) + 2 >= 16:  # encode_tick's layout: a fixarray
+    raise RuntimeError("encode_tick expects a Tick whose last field is delivered, in under 14 fields")
+
+
 def encode_tick(tick: Tick, memo: dict[int, tuple[Beacon, bytes]]) -> bytes:
     """``encode(tick)``, the same bytes, with each delivered beacon packed once per ``memo``: a tick's beacons go
     to every robot near their sender, so the world packs each once, not once per receiver. ``memo`` maps a
     beacon's id to (the beacon, its packed fields); keep one per tick."""
-    parts = [_array_header(2 + len(_PLAN[Tick])), msgpack.packb(PROTOCOL_VERSION), msgpack.packb(Tick.TAG)]
-    for name, nested in _PLAN[Tick]:
-        value = getattr(tick, name)
-        if name == "delivered":
-            parts.append(_array_header(len(value)))
-            for b in value:
-                got = memo.get(id(b))
-                if got is None or got[0] is not b:
-                    got = memo[id(b)] = (b, msgpack.packb(_pack(b), use_bin_type=True))
-                parts.append(got[1])
-            continue
-        if nested == 1:
-            value = _pack(value)
-        elif nested == 2:
-            value = [_pack(v) for v in value]
-        parts.append(msgpack.packb(value, use_bin_type=True))
+    head = msgpack.packb([PROTOCOL_VERSION, Tick.TAG, *_pack(tick, _TICK_HEAD)], use_bin_type=True)
+    parts = [bytes([head[0] + 1]), head[1:], _array_header(len(tick.delivered))]  # one item more: delivered
+    for b in tick.delivered:
+        got = memo.get(id(b))
+        if got is None or got[0] is not b:
+            got = memo[id(b)] = (b, msgpack.packb(_pack(b), use_bin_type=True))
+        parts.append(got[1])
     return b"".join(parts)
 
 
