@@ -259,9 +259,9 @@ def agent_cpu(logs: Path) -> dict:
         setup.append(float(d["setup_s"]))
         core.append(1e3 * float(d["core_s"]) / d["ticks"])
         rest.append(1e3 * (float(d["run_s"]) - float(d["core_s"])) / d["ticks"])
-    med = (lambda xs: float(np.median(xs)) if xs else None)  # noqa: E731
-    return {"agent_setup_cpu_s": med(setup), "agent_core_cpu_ms": med(core), "agent_rest_cpu_ms": med(rest),
-            "agent_cpu_reports": len(core)}
+    med = {k: _median(xs) if xs else None for k, xs in (("agent_setup_cpu_s", setup), ("agent_core_cpu_ms", core),
+                                                         ("agent_rest_cpu_ms", rest))}
+    return {**med, "agent_cpu_reports": len(core)}
 
 
 def _cpu_s() -> tuple[float, float]:
