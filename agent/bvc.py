@@ -82,21 +82,29 @@ class HalfPlanes:
         """min over planes of ``offsets - normals · p`` (positive inside, +inf with no planes); one per point."""
         pts = np.asarray(points, dtype=np.float64)
         flat = pts.reshape(-1, 2)
-        if len(self) == 0:
+        if self.offsets.shape[0] == 0:
             out = np.full(flat.shape[0], np.inf)
         else:
-            out = np.min(self.offsets[None, :] - flat @ self.normals.T, axis=1)
+            out = (self.offsets[None, :] - flat @ self.normals.T).min(axis=1)
         return float(out[0]) if pts.ndim == 1 else out.reshape(pts.shape[:-1])
 
     def contains(self, points: np.ndarray, tol: float = 0.0) -> np.ndarray | bool:
         """True where a point satisfies every plane (boundary included, relaxed by ``tol``)."""
         s = self.slack(points)
-        return bool(s >= -tol) if np.ndim(s) == 0 else s >= -tol
+        return bool(s >= -tol) if isinstance(s, float) else s >= -tol
 
     def shrunk(self, margin: float) -> HalfPlanes:
         """The cell with every plane moved ``margin`` inwards (normals are unit for cells built here)."""
         scale = np.linalg.norm(self.normals, axis=1) if len(self) else np.zeros(0)
         return HalfPlanes(self.normals, self.offsets - margin * scale, self.origin)
+
+
+def _per_neighbour(values, k: int) -> np.ndarray:
+    """``values`` (a scalar or one per neighbour) as k float64 values."""
+    if not k:
+        return np.zeros(0)
+    a = np.asarray(values, dtype=np.float64)
+    return a if a.shape == (k,) else np.broadcast_to(a, (k,))
 
 
 def buffered_voronoi_cell(p_i: Sequence[float] | np.ndarray, r_i: float, neighbours_p: np.ndarray,
@@ -113,11 +121,11 @@ def buffered_voronoi_cell(p_i: Sequence[float] | np.ndarray, r_i: float, neighbo
     p_i = np.asarray(p_i, dtype=np.float64).reshape(2)
     nbr = np.asarray(neighbours_p, dtype=np.float64).reshape(-1, 2)
     k = nbr.shape[0]
-    r_j = np.broadcast_to(np.asarray(neighbours_r, dtype=np.float64), (k,)) if k else np.zeros(0)
-    lag = np.broadcast_to(np.asarray(lag_buffer, dtype=np.float64), (k,)) if k else np.zeros(0)
+    r_j = _per_neighbour(neighbours_r, k)
+    lag = _per_neighbour(lag_buffer, k)
     if not np.isfinite(p_i).all() or not np.isfinite(nbr).all():
         raise ValueError("positions must be finite")
-    if r_i < 0 or np.any(r_j < 0) or np.any(lag < 0):
+    if r_i < 0 or (r_j < 0).any() or (lag < 0).any():
         raise ValueError("radii and lag buffers must be >= 0")
     if k == 0:
         return HalfPlanes(np.zeros((0, 2)), np.zeros(0), p_i)
@@ -212,13 +220,13 @@ def max_step_inside(cell: HalfPlanes, p: Sequence[float] | np.ndarray, direction
     if len(cell) == 0:
         return float(max_dist)
     slack = cell.offsets - cell.normals @ p
-    if np.any(slack < 0.0):
+    if (slack < 0.0).any():
         return 0.0
     rate = cell.normals @ u
     ahead = rate > 0.0  # only planes the motion approaches can stop it
     if not ahead.any():
         return float(max_dist)
-    return float(min(max_dist, np.min(slack[ahead] / rate[ahead])))
+    return float(min(max_dist, (slack[ahead] / rate[ahead]).min()))
 
 
 def furthest_inside_along_path(cell: HalfPlanes, xs: np.ndarray, ys: np.ndarray, start_index: int,
@@ -232,7 +240,7 @@ def furthest_inside_along_path(cell: HalfPlanes, xs: np.ndarray, ys: np.ndarray,
     n = xs.shape[0]
     if n == 0:
         raise ValueError("empty path")
-    start = int(np.clip(start_index, 0, n - 1))
+    start = min(max(int(start_index), 0), n - 1)
     end = n if stop_index is None else min(n, max(int(stop_index), start) + 1)
     inside = np.atleast_1d(cell.contains(np.stack([xs[start:end], ys[start:end]], axis=1)))
     outside = np.flatnonzero(~inside)

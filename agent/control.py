@@ -20,6 +20,15 @@ import numpy as np
 from voronav.agent.bvc import HalfPlanes, max_step_inside
 from voronav.world.scenario import RobotSpec
 
+
+def clamp(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` for scalars, the same bits (signed zeros and NaN included) at a tenth of
+    the cost: hi when lo > hi."""
+    if x != x or lo != lo or hi != hi:
+        return math.nan
+    return float(min(max(x, lo), hi))
+
+
 _OMEGA_EPS = 1e-9  # rad/s: below this the arc formulas divide by ~0; use the straight-line limit
 _TANGENT_MAX_TURN = 1.0  # rad per tick: up to here the tangent triangle bounds the arc (see _arc_probe_points)
 
@@ -95,11 +104,11 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
     # ---- (1) limits: clip to the drive's range, then to what is reachable from the current velocity this tick.
     # If the current velocity is itself out of range the reachable interval wins: physics cannot be commanded away.
     dv, dw = limits.a_max * dt, limits.alpha_max * dt
-    v = float(np.clip(np.clip(v_des, 0.0, limits.v_max), v_now - dv, v_now + dv))
-    w = float(np.clip(np.clip(w_des, -limits.omega_max, limits.omega_max), omega_now - dw, omega_now + dw))
+    v = clamp(clamp(v_des, 0.0, limits.v_max), v_now - dv, v_now + dv)
+    w = clamp(clamp(w_des, -limits.omega_max, limits.omega_max), omega_now - dw, omega_now + dw)
     v_floor = min(max(0.0, v_now - dv), v_now + dv)  # the hardest braking available this tick
-    w_lo = float(np.clip(-limits.omega_max, omega_now - dw, omega_now + dw))
-    w_hi = float(np.clip(limits.omega_max, omega_now - dw, omega_now + dw))
+    w_lo = clamp(-limits.omega_max, omega_now - dw, omega_now + dw)
+    w_hi = clamp(limits.omega_max, omega_now - dw, omega_now + dw)
 
     # ---- (2) BVC: stop inside the cell
     safe = None
@@ -119,7 +128,7 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
             # closest to the wanted ω.
             v = v_floor
             if _arc_speed_bound(safe, p, th, w, dt, v_floor) < v_floor:
-                options = [om for om in (float(np.clip(0.0, w_lo, w_hi)), w_lo, w_hi)
+                options = [om for om in (clamp(0.0, w_lo, w_hi), w_lo, w_hi)
                            if _arc_speed_bound(safe, p, th, om, dt, v_floor) >= v_floor]
                 if options:
                     w = min(options, key=lambda om: abs(om - w))
@@ -134,8 +143,8 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
             # changed since the last tick kept a braking run clear): turn as the last tick did (its curvature,
             # the run it was checked for) or as far as the drive allows, if that keeps the run clear (and this
             # tick's arc inside the cell)
-            kept = float(np.clip(omega_now * v_floor / v_now, w_lo, w_hi)) if v_now > 1e-9 else w
-            options = [om for om in (kept, w_lo, w_hi, float(np.clip(0.0, w_lo, w_hi)))
+            kept = clamp(omega_now * v_floor / v_now, w_lo, w_hi) if v_now > 1e-9 else w
+            options = [om for om in (kept, w_lo, w_hi, clamp(0.0, w_lo, w_hi))
                        if _clear(clearance, p, th, om, dt, v_floor, limits, need) and
                        (safe is None or _arc_speed_bound(safe, p, th, om, dt, v_floor) >= v_floor)]
             if options:

@@ -185,6 +185,7 @@ class AgentCore:
         # whose beacons name it in turn (a standoff), since when and where it stood then
         self._held_by: tuple[float, tuple[int, ...]] = (-math.inf, ())
         self._standoff: dict[int, tuple[float, float, float]] = {}
+        self._aim_memo: tuple | None = None  # (path, progress, its aim points): see _aim_ahead
         self.last_cell: HalfPlanes | None = None  # the Buffered Voronoi Cell of the last tick (telemetry)
         self._sweeps: list | None = None  # variant commit: where each neighbour can be now (commit.swept)
         self._plane_ids: np.ndarray | None = None  # the robot each plane of the last cell is for (commit: several)
@@ -424,10 +425,19 @@ class AgentCore:
         if self.arrived:  # making way, and asking parked robots in its way to make way in turn
             on, aim = self.make_way.asks, self.make_way.ask_aim
         elif self.variant.bvc and self.tracker.path is not None and t - since <= cfg.make_way.aim_linger:
-            aim = aim_points(self.tracker.path.x, self.tracker.path.y, self.tracker.progress, cfg.make_way)
+            aim = self._aim_ahead()
         bound = self.gate.bound_for if self.gate is not None and not self.arrived else None
         return Beacon(self.id, self.seq, t, st.x, st.y, st.theta, st.v, st.omega, cfg.robot_radius, self.status(),
                       list(on), aim, bound)
+
+    def _aim_ahead(self) -> list[float]:
+        """:func:`aim_points` of the path ahead of the progress; the last answer again while the path and the
+        progress are the same (a robot held back asks for tick after tick standing where it is)."""
+        path, k = self.tracker.path, self.tracker.progress
+        memo = self._aim_memo
+        if memo is None or memo[0] is not path or memo[1] != k:
+            memo = self._aim_memo = (path, k, aim_points(path.x, path.y, k, self.cfg.make_way))
+        return list(memo[2])
 
     def _parked(self, t: float, pose: np.ndarray, st: RobotState, beacon: Beacon,
                 requests: tuple[ReservationRequest, ...]) -> Action:

@@ -134,7 +134,12 @@ def path_crossings(path: Path, corridors: tuple[Corridor, ...], start_index: int
     if xs.size == 0:
         return out
     for c in corridors:
-        inside = shapely.contains_xy(c.polygon, xs, ys)
+        x0, y0, x1, y1 = c.polygon.bounds  # only the samples in its bounding box can be inside
+        near = np.flatnonzero((xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1))
+        if near.size == 0:
+            continue
+        inside = np.zeros(xs.size, bool)
+        inside[near] = shapely.contains_xy(c.polygon, xs[near], ys[near])
         if not inside.any():
             continue
         edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(np.int8), [0]])))

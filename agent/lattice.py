@@ -136,6 +136,18 @@ class Lattice:
         fx, fy = (x - xmin) / res, (y - ymin) / res
         r = int(np.ceil(search_radius / res)) + 1
         ix0, iy0 = int(round(fx)), int(round(fy))
+        # the nearest point, when it is valid and no other is as near (not within 1e-9 of a half-way tie): the
+        # search's own answer, without it
+        if 0 <= ix0 < self.nx and 0 <= iy0 < self.ny and abs(abs(fx - ix0) - 0.5) > 1e-9 and \
+                abs(abs(fy - iy0) - 0.5) > 1e-9:
+            s0 = (iy0 * self.nx + ix0) * NUM_HEADINGS + k
+            if self.valid[s0]:
+                return int(s0)
+        return self._nearest_by_search(fx, fy, k, ix0, iy0, r, search_radius, x, y)
+
+    def _nearest_by_search(self, fx: float, fy: float, k: int, ix0: int, iy0: int, r: int, search_radius: float,
+                           x: float, y: float) -> int:
+        """:meth:`nearest_state` by its search over the points within ``r`` of (ix0, iy0)."""
         ixs, iys = np.meshgrid(np.arange(ix0 - r, ix0 + r + 1), np.arange(iy0 - r, iy0 + r + 1))
         ixs, iys = ixs.ravel(), iys.ravel()
         ok = (ixs >= 0) & (ixs < self.nx) & (iys >= 0) & (iys < self.ny)
@@ -212,7 +224,9 @@ def _load(folder: Path, world: WorldMap, primitives: PrimitiveSet, robot_radius:
     meta = json.loads((folder / "meta.json").read_text())
     if meta.get("version") != LATTICE_FORMAT_VERSION or meta.get("key") != key:
         raise ValueError("stale lattice cache")
-    arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in _ARRAYS}
+    # memory-mapped, read-only, shared by every process that loads it; as plain arrays over the mapping (a
+    # np.memmap pays a Python call per element read, and the planner reads single elements in its inner loops)
+    arrays = {name: np.asarray(np.load(folder / f"{name}.npy", mmap_mode="r")) for name in _ARRAYS}
     return Lattice(world, primitives, robot_radius, margin, int(meta["nx"]), int(meta["ny"]), key=key, **arrays)
 
 

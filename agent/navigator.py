@@ -58,6 +58,7 @@ class Navigator:
         self.last_costs: np.ndarray | None = None  # the congestion terms of the last replanning (telemetry)
         # robots at their goals near my path: static obstacles while they stay there (a robot making way leaves)
         self._parked: dict[int, tuple[float, float, object]] = {}  # id -> (x, y, its disk)
+        self._candidate_memo: tuple | None = None  # (field, state, targets, runs) of the last _candidates
 
     def _state(self, pose: np.ndarray) -> int:
         return self.lattice.nearest_state(float(pose[0]), float(pose[1]), float(pose[2]))
@@ -148,28 +149,44 @@ class Navigator:
         return grew
 
     # ------------------------------------------------------------------ congestion replanning (Algorithm 2)
+    def _candidates(self, s0: int) -> tuple[np.ndarray, list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]]:
+        """The successors of state ``s0`` with a way to the goal on the current field and, for each, its cost to
+        the goal and the first ``candidate_steps`` states' path through it: (x, y) and its positions at the
+        congestion metric's sample times. Kept for the next replan: a robot standing still (waiting, queued) asks
+        for the same state on the same field again."""
+        memo = self._candidate_memo
+        if memo is not None and memo[0] is self.field and memo[1] == s0:
+            return memo[2], memo[3]
+        targets, costs = self.planner.successor_costs(s0, self.field)
+        ok = np.isfinite(costs)
+        targets, costs = targets[ok], costs[ok]
+        taus = sample_times(self.congestion)
+        runs = []
+        for succ, total in zip(targets, costs):
+            seq = [int(s0)] + self.planner.state_sequence(int(succ), self.field,
+                                                          max_steps=self.params.candidate_steps)
+            cx, cy, ct = self.planner.timed_xy_from_states(seq)
+            runs.append((float(total), cx, cy, positions_at(taus, ct, cx, cy)))
+        self._candidate_memo = (self.field, s0, targets, runs)
+        return targets, runs
+
     def congestion_replan(self, pose: np.ndarray, nb: Neighbours, tracker: PathTracker,
                           closed: tuple = ()) -> None:
         """Score the current path and the path through each lattice successor with the congestion metric and
         follow the argmin (with hysteresis). A candidate that enters a ``closed`` region (the stretch of a
         corridor behind the robot) is no candidate."""
         s0 = self._state(pose)
-        targets, costs = self.planner.successor_costs(s0, self.field)
-        ok = np.isfinite(costs)
-        targets, costs = targets[ok], costs[ok]
+        targets, runs = self._candidates(s0)
         taus = sample_times(self.congestion)
         path = tracker.path
         t_now = float(path.t[tracker.progress])
         cand_xy = [positions_at(taus, path.t, path.x, path.y, t_now)]
         totals = [float(path.duration - t_now + self.field.cost[path.states[-1]])]
-        for succ, total in zip(targets, costs):
-            seq = [int(s0)] + self.planner.state_sequence(int(succ), self.field,
-                                                          max_steps=self.params.candidate_steps)
-            cx, cy, ct = self.planner.timed_xy_from_states(seq)
+        for total, cx, cy, at in runs:
             if closed and any(shapely.contains_xy(poly, cx, cy).any() for poly in closed):
                 total = math.inf
-            cand_xy.append(positions_at(taus, ct, cx, cy))
-            totals.append(float(total))
+            cand_xy.append(at)
+            totals.append(total)
         terms = congestion_terms(np.stack(cand_xy), np.asarray(totals), self.radius, nb, self.congestion)
         self.last_costs = terms
         pick = choose(terms[:, 0], 0, self.congestion.hysteresis)

@@ -72,6 +72,7 @@ class NeighbourMemory:
         self.beacons: dict[int, Beacon] = {}
         self._heard: dict[int, float] = {}  # robot -> when its newest beacon arrived (this robot's clock)
         self._anchor: dict[int, tuple[float, float, float]] = {}  # robot -> (x, y, t) where it last moved to
+        self._order: list[int] | None = None  # the robots heard, by id (kept while no new one is heard)
 
     def hear(self, beacons, t: float | None = None) -> None:
         """Keep the newest beacon of each sender (a delayed older one never replaces a newer), heard at ``t``
@@ -103,10 +104,13 @@ class NeighbourMemory:
         every one of them collided)."""
         rows = []
         bound: list[int | None] = []
-        for rid, b in sorted(self.beacons.items()):
-            if not self._kept(rid, b, t):
-                continue
-            if math.hypot(b.x - xy[0], b.y - xy[1]) > self.sensing_radius:
+        x0, y0, reach = xy[0], xy[1], self.sensing_radius
+        if self._order is None or len(self._order) != len(self.beacons):
+            self._order = sorted(self.beacons)
+        beacons = self.beacons
+        for rid in self._order:
+            b = beacons[rid]
+            if math.hypot(b.x - x0, b.y - y0) > reach or not self._kept(rid, b, t):
                 continue
             rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t, rid,
                          b.status, abs(b.v), t - self._anchor[rid][2]))

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order, dijkstra
+from scipy.sparse.csgraph import dijkstra
 
 from voronav.agent.lattice import Lattice
 from voronav.agent.primitives import NUM_HEADINGS
@@ -136,20 +136,6 @@ def _shared_budget() -> int:
 SHARED_FIELDS = FieldCache(max_bytes=_shared_budget())  # the robots of one process share it
 
 
-@dataclass(frozen=True)
-class _Tree:
-    """A field's Dijkstra tree as child lists; ``owner`` is the field's cost array (a cache key by id is checked
-    against it)."""
-
-    owner: np.ndarray
-    indptr: np.ndarray
-    children: np.ndarray
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.indptr.nbytes + self.children.nbytes)
-
-
 def _rows(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The entry indices of CSR ``rows`` (concatenated, in order) and, for each, its position in ``rows``."""
     starts = indptr[rows].astype(np.int64)
@@ -254,17 +240,11 @@ class Planner:
         whose best path in ``base`` touches a blocked state (see the module docstring). ``mask`` includes what
         ``base`` itself was blocked around (its goal states are sources whether blocked or not)."""
         lat = self.lattice
-        n = lat.n_states
         cost0 = base.cost
         seeds = np.flatnonzero(mask & np.isfinite(cost0))
         cost, hop = cost0.copy(), base.hop.copy()
         if seeds.size:
-            indptr, children = self._tree(base)
-            # the seeds' subtrees: a breadth-first walk from a virtual root (row n) whose children are the seeds
-            walk = csr_matrix((np.ones(children.size + seeds.size, np.int8),
-                               np.concatenate([children, seeds.astype(np.int32)]),
-                               np.concatenate([indptr, [indptr[-1] + seeds.size]])), shape=(n + 1, n + 1))
-            affected = breadth_first_order(walk, n, directed=True, return_predecessors=False)[1:]
+            affected = self._subtrees(base, seeds, mask)
             cost[affected] = np.inf
             hop[affected] = _NO_HOP
             cost[base.goal_states] = 0.0  # a blocked goal state is still a source, as in a fresh search
@@ -306,23 +286,27 @@ class Planner:
         cost[redo[got]] = (dist[:redo.size][got] - self._OFFSET).astype(np.float32)
         return redo[got], nodes[pred[:redo.size][got]].astype(np.int32)
 
-    def _tree(self, base: CostToGo) -> tuple[np.ndarray, np.ndarray]:
-        """The Dijkstra tree of ``base`` as child lists (CSR over parents, int32), cached beside the field."""
-        key = ("tree", id(base.cost))
-        hit = self._cache.get(key)
-        if hit is not None and hit.owner is base.cost:
-            return hit.indptr, hit.children
-        n = self.lattice.n_states
-        nxt = base.next_state
-        child = np.flatnonzero(nxt >= 0).astype(np.int32)
-        parent = nxt[child]
-        counts = np.bincount(parent, minlength=n)
-        indptr = np.zeros(n + 1, np.int32)
-        np.cumsum(counts, out=indptr[1:])
-        order = np.argsort(parent, kind="stable")
-        tree = _Tree(base.cost, indptr, child[order])
-        self._cache.put(key, tree)
-        return tree.indptr, tree.children
+    def _subtrees(self, base: CostToGo, seeds: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The states whose descent in ``base`` reaches a seed (the seeds' subtrees of its Dijkstra tree), in
+        breadth-first order from the seeds: level by level, each state's children in ascending order. A child of
+        ``s`` is a lattice predecessor whose next state is ``s``: found along the lattice's reverse edges (whose
+        rows are ascending), so no tree is built and the walk costs the subtrees' edges only. A seed met again
+        below another seed is not walked twice (``mask`` marks every seed)."""
+        lat = self.lattice
+        rev_ptr, rev_idx = np.asarray(lat.rev_indptr), np.asarray(lat.rev_indices)
+        fwd_ptr, fwd_idx = np.asarray(lat.fwd_indptr), np.asarray(lat.fwd_indices)
+        hop = base.hop
+        levels, frontier = [seeds], seeds
+        while frontier.size:
+            edges, owner = _rows(rev_ptr, frontier)
+            pred = rev_idx[edges]
+            h = hop[pred]
+            has = h != _NO_HOP
+            pred, owner, h = pred[has], owner[has], h[has]
+            child = (fwd_idx[fwd_ptr[pred].astype(np.int64) + h] == frontier[owner]) & ~mask[pred]
+            frontier = pred[child]
+            levels.append(frontier)
+        return np.concatenate(levels)
 
     def blocked_states(self, blocked: tuple) -> np.ndarray:
         """Bool mask over states whose lattice point lies inside any blocked geometry."""

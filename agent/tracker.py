@@ -41,6 +41,7 @@ class PathTracker:
         self.path: Path | None = None
         self.path_id = 0
         self.progress = 0
+        self._limit: tuple | None = None  # the last limit() asked: (path, cell, stop_index, progress, answer)
 
     def set_path(self, path: Path) -> None:
         """A new chosen path (a new ``path_id``), followed from its first sample."""
@@ -78,8 +79,14 @@ class PathTracker:
 
     def limit(self, cell: HalfPlanes | None, stop_index: int | None) -> tuple[int, Limit]:
         """The path sample the target is at, and what put it there: the look-ahead distance, the stop point
-        or the cell (whichever is nearest; the look-ahead when none holds it back)."""
+        or the cell (whichever is nearest; the look-ahead when none holds it back). The last answer is kept: a
+        tick asks it for its target and again for what holds the robot back, with the same (immutable) path and
+        cell."""
         path = self.path
+        memo = self._limit
+        if memo is not None and memo[0] is path and memo[1] is cell and memo[2] == stop_index and \
+                memo[3] == self.progress:
+            return memo[4]
         s_here = path.s[self.progress]
         last = int(np.searchsorted(path.s, s_here + self.params.lookahead, side="right") - 1)
         last = max(self.progress, min(last, path.x.size - 1))
@@ -93,4 +100,5 @@ class PathTracker:
             inside = furthest_inside_along_path(cell, path.x, path.y, self.progress, last)
             if inside < last:
                 last, why = inside, Limit.CELL
+        self._limit = (path, cell, stop_index, self.progress, (last, why))
         return last, why

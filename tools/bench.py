@@ -119,8 +119,7 @@ def _bench_denials(scenario, lat, runs: int, say) -> dict:
         agent = agents[r % len(agents)]
         goal = (agent.goal[0], agent.goal[1])
         planner = Planner(lat, cache_size=4 + 2 * len(corridors))
-        base = planner.cost_to_go(goal, tolerance=scenario.goal_tolerance)  # a robot has it from the start ...
-        planner._tree(base)  # ... and its Dijkstra tree from its first repair on
+        base = planner.cost_to_go(goal, tolerance=scenario.goal_tolerance)  # a robot has it from the start
         for c in corridors:
             say(f"denial field: goal {r + 1}, corridor {c.id}")
             blocked = (c.body,)

@@ -9,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell, furthest_inside_along_path
-from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, track, wrap_angle
+from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, clamp, track, wrap_angle
 from voronav.agent.planner import Path
 from voronav.world.scenario import RobotSpec
 
@@ -294,3 +294,15 @@ def test_braking_into_a_turn_towards_a_wall_never_touches_it():
             pose = unicycle_step(pose, v, w, 0.1)
             worst = min(worst, wall(*pose[:2]))
     assert runs > 100 and worst >= lim.radius - 1e-9
+
+
+_SCALARS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0, 1.0, -1.0]))
+
+
+@settings(max_examples=400, deadline=None)
+@given(_SCALARS, _SCALARS, _SCALARS)
+def test_clamp_gives_np_clips_bits(x, lo, hi):
+    """The controller's scalar clamp is np.clip to the bit (signed zeros, NaN, lo > hi), so swapping it in
+    changed no run."""
+    want, got = float(np.clip(x, lo, hi)), clamp(x, lo, hi)
+    assert (math.isnan(want) and math.isnan(got)) or np.float64(want).tobytes() == np.float64(got).tobytes()

@@ -3,7 +3,7 @@ import pytest
 from shapely.geometry import box
 
 from voronav.agent.lattice import build_lattice, lattice_key
-from voronav.agent.primitives import NUM_HEADINGS, primitive_set
+from voronav.agent.primitives import NUM_HEADINGS, nearest_heading, primitive_set
 from voronav.world.errors import PlanningError
 from voronav.world.geometry import WorldMap
 
@@ -20,7 +20,8 @@ def test_cache_round_trip_is_memory_mapped_and_equal(room, tmp_path):
     fresh = build_lattice(room, prims, R, MARGIN, use_cache=False)
     first = build_lattice(room, prims, R, MARGIN, cache_root=tmp_path)
     again = build_lattice(room, prims, R, MARGIN, cache_root=tmp_path)
-    assert isinstance(again.fwd_indices, np.memmap)
+    # mapped from the file (read-only; the mapping is the array's base), not read into this process
+    assert isinstance(again.fwd_indices.base, np.memmap) and not again.fwd_indices.flags.writeable
     for name in ("valid", "fwd_indptr", "fwd_indices", "fwd_cost", "rev_indptr", "rev_indices", "rev_cost"):
         np.testing.assert_array_equal(getattr(fresh, name), getattr(again, name))
         np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
@@ -94,3 +95,28 @@ def test_nearest_state(room):
         lat.nearest_state(4.0, 3.0, 0.0, search_radius=0.3)  # inside the block
     assert lat.state_cell(lat.state_index(3, 2, 5)) == (3, 2, 5)
     assert lat.n_states == lat.nx * lat.ny * NUM_HEADINGS
+
+
+def test_nearest_state_takes_the_searchs_answer(room):
+    """The shortcut (the nearest point, when valid and not at a half-way tie) gives what the search over the
+    window gives, on random poses and on poses at exact half-way ties and near obstacles."""
+    lat = build_lattice(room, primitive_set(), R, MARGIN, use_cache=False)
+    rng = np.random.default_rng(3)
+    xmin, ymin, xmax, ymax = room.bounds
+    res = lat.resolution
+    poses = [(rng.uniform(xmin, xmax), rng.uniform(ymin, ymax), rng.uniform(-4, 4)) for _ in range(300)]
+    poses += [(xmin + (rng.integers(0, lat.nx) + 0.5) * res, ymin + rng.integers(0, lat.ny) * res, 0.3)
+              for _ in range(100)]
+    checked = 0
+    for x, y, th in poses:
+        fx, fy = (x - xmin) / res, (y - ymin) / res
+        r = int(np.ceil(1.0 / res)) + 1
+        try:
+            want = lat._nearest_by_search(fx, fy, nearest_heading(th), int(round(fx)), int(round(fy)), r, 1.0, x, y)
+        except PlanningError:
+            with pytest.raises(PlanningError):
+                lat.nearest_state(x, y, th)
+            continue
+        assert lat.nearest_state(x, y, th) == want
+        checked += 1
+    assert checked > 300

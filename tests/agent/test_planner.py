@@ -175,3 +175,35 @@ def test_repaired_field_equals_a_fresh_dijkstra(env1_lattice, seed):
     assert planner.cost_to_go(goal) is base
     # the two stages are cached apart from a one-stage field of the same obstacles
     assert planner.cost_to_go(goal, blocked=lasting + changing) is not planner.cost_to_go(goal, lasting, then=changing)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_repairs_walk_is_the_breadth_first_order_of_the_dijkstra_tree(env1_lattice, seed):
+    """The states a repair searches again, walked along the lattice's reverse edges, come in exactly the order
+    of a breadth-first search of the field's Dijkstra tree from the blocked states (the order the repair
+    searched them in before; a repaired field's tie-breaks, and so every run, depend on it)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+    from shapely.geometry import Point
+
+    rng = np.random.default_rng(seed)
+    planner = Planner(env1_lattice)
+    free = np.flatnonzero(env1_lattice.valid)
+    goal = tuple(env1_lattice.state_pose(rng.choice(free))[:2])
+    base = planner.cost_to_go(goal)
+    n = env1_lattice.n_states
+    nxt = base.next_state
+    child = np.flatnonzero(nxt >= 0)
+    order = np.argsort(nxt[child], kind="stable")
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(nxt[child], minlength=n))])
+    corridors = detect_corridors(builtin_map("env1"), R)
+    for geoms in ((corridors[seed % len(corridors)].polygon,),
+                  tuple(Point(*xy).buffer(0.6) for xy in env1_lattice.state_pose(rng.choice(free, 4))[:, :2])):
+        mask = planner.blocked_states(geoms)
+        seeds = np.flatnonzero(mask & np.isfinite(base.cost))
+        walk = csr_matrix((np.ones(child.size + seeds.size), np.concatenate([child[order], seeds]),
+                           np.concatenate([indptr, [indptr[-1] + seeds.size]])), shape=(n + 1, n + 1))
+        want = breadth_first_order(walk, n, directed=True, return_predecessors=False)[1:]
+        got = planner._subtrees(base, seeds, mask)
+        assert seeds.size and want.size > seeds.size
+        np.testing.assert_array_equal(got, want)
