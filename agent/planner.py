@@ -10,7 +10,9 @@ the decremental half of the incremental search the paper's AD* does:
 * Removing edges never lowers a cost-to-go, so a state whose best path (its descent along the Dijkstra tree)
   touches no blocked state keeps its cost and its next state exactly.
 * The others are the blocked states' subtrees in that tree. Only they are searched again: a Dijkstra over them
-  alone, seeded from the unaffected states they have edges to (at those states' exact costs).
+  alone, seeded from the unaffected states they have edges to (at those states' exact costs). The subtrees are
+  walked from the blocked states along the lattice's reverse edges (a state's children are the predecessors
+  whose next state it is), so the walk costs their edges only and no tree is built or kept.
 
 A denied corridor shadows 2-16 % of env1's states, so the repair searches that much rather than every state.
 The repaired field is a function of the unblocked field and the blocked set alone (never of which fields happen

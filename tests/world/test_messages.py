@@ -205,3 +205,36 @@ def test_a_tick_encoded_with_its_beacons_packed_once_is_the_same_bytes(data, ext
     other = Tick((tick.robot + 1) % 2**63, tick.tick, tick.t, tick.state, [], len(more), [], more[::-1])
     assert encode_tick(other, memo) == encode(other)  # the same beacons, packed by the first tick
     assert decode(encode_tick(other, memo), Tick) == other
+
+
+_ANY_VALUE = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(), st.text(max_size=3),
+                       st.lists(st.integers(-2, 2), max_size=2), st.lists(st.floats(), max_size=2))
+
+
+@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.TAG)
+@settings(max_examples=80, deadline=None)
+@given(data=st.data())
+def test_the_generated_decoder_accepts_and_refuses_as_the_field_checks_do(cls, data):
+    """A message's generated builder (scalar checks inline, made without the frozen __init__) gives what the
+    field-by-field checks give: the same message for good fields (equal to the constructor's), the same error
+    (the same words) for a field replaced by anything, a field too many or too few."""
+    from voronav.world.messages import _BUILDERS, _build_checked, _pack
+
+    values = _pack(data.draw(_message_strategy(cls)))
+    if data.draw(st.booleans()) and values:
+        i = data.draw(st.integers(0, len(values) - 1))
+        values[i] = data.draw(_ANY_VALUE)
+    if data.draw(st.integers(0, 9)) == 0:
+        values = values + [0] if data.draw(st.booleans()) else values[:-1]
+
+    def outcome(build):
+        try:
+            return "ok", build(list(values))
+        except MessageError as exc:
+            return "error", str(exc)
+
+    want = outcome(lambda v: _build_checked(cls, v, cls.TAG))
+    got = outcome(lambda v: _BUILDERS[cls](v, cls.TAG))
+    assert got == want
+    if got[0] == "ok":
+        assert got[1] == cls(*[getattr(got[1], name) for name, _ in _FIELD_TYPES[cls]])
