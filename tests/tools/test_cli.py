@@ -185,7 +185,7 @@ def test_summary_writes_a_file_only_when_asked(tmp_path, capsys):
     src = tmp_path / "s.csv"
     shutil.copy(Path(__file__).resolve().parents[2] / "docs" / "lag-sweep.csv", src)
     assert main(["summary", str(src)]) == 0
-    assert "225 runs in" in capsys.readouterr().out
+    assert "315 runs in" in capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.csv"]
     assert main(["summary", str(src), "--markdown", "-o", str(tmp_path / "out.csv")]) == 0
     assert capsys.readouterr().out.startswith("| variant")

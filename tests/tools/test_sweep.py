@@ -225,23 +225,20 @@ def test_animation_and_paths_picture(tmp_path, capsys):
 
 
 def test_the_lag_study_table_is_the_committed_sweep():
-    """docs/lag-study.md's tables are `voronav summary --markdown` of docs/lag-sweep.csv (the study's variants, one
-    code version) and of docs/lag-sweep-baselines.csv (ORCA and independent, kept from the version before), cell
-    for cell."""
+    """docs/lag-study.md's table is `voronav summary --markdown` of docs/lag-sweep.csv, cell for cell: every
+    variant of the study and the baselines, every cell of the grid, made by one code version."""
     from voronav.tools.sweep import markdown_table
     from voronav.world.provenance import versions_of
 
     repo = Path(__file__).resolve().parents[2]
     doc = (repo / "docs" / "lag-study.md").read_text()
     rows = read_rows(repo / "docs" / "lag-sweep.csv")
-    assert len(rows) == 225  # 5 variants x 5 delays x 3 losses x 3 seeds
-    assert {r["variant"] for r in rows} == {"commit", "full", "congestion", "bvc-lag", "bvc"}
+    assert len(rows) == 315  # 7 variants x 5 delays x 3 losses x 3 seeds
+    assert {r["variant"] for r in rows} == {"commit", "full", "congestion", "bvc-lag", "bvc", "orca", "independent"}
+    assert len(versions_of(rows)) == 1
     table = markdown_table(rows)
     assert table.splitlines()[0] == "| variant | loss | 0 ms | 100 ms | 200 ms | 500 ms | 1000 ms |"
     assert table in doc
-    baselines = read_rows(repo / "docs" / "lag-sweep-baselines.csv")
-    assert len(baselines) == 90 and {r["variant"] for r in baselines} == {"orca", "independent"}
-    assert len(versions_of(baselines)) == 1 and markdown_table(baselines) in doc
 
 
 EXACT_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_length", "makespan",
