@@ -95,8 +95,21 @@ class HalfPlanes:
 
     def shrunk(self, margin: float) -> HalfPlanes:
         """The cell with every plane moved ``margin`` inwards (normals are unit for cells built here)."""
-        scale = np.linalg.norm(self.normals, axis=1) if len(self) else np.zeros(0)
-        return HalfPlanes(self.normals, self.offsets - margin * scale, self.origin)
+        n = self.normals  # |normal|, as np.linalg.norm(axis=1) computes it
+        scale = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
+        return HalfPlanes.trusted(n, self.offsets - margin * scale, self.origin)
+
+    @staticmethod
+    def trusted(normals: np.ndarray, offsets: np.ndarray, origin: np.ndarray | None) -> HalfPlanes:
+        """A cell from arrays already of its shapes and dtype (a cell's own, or float64 arrays made from them),
+        without the constructor's conversions; the arrays are made read-only as the constructor makes them."""
+        out = object.__new__(HalfPlanes)
+        normals.setflags(write=False)
+        offsets.setflags(write=False)
+        object.__setattr__(out, "normals", normals)
+        object.__setattr__(out, "offsets", offsets)
+        object.__setattr__(out, "origin", origin)
+        return out
 
 
 def _per_neighbour(values, k: int) -> np.ndarray:

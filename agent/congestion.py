@@ -72,7 +72,10 @@ def congestion_terms(candidates_xy: np.ndarray, total_times: np.ndarray, my_radi
     c_nb = np.zeros(n)
     if len(nb):
         pred = nb.p[:, None, :] + nb.v[:, None, :] * taus[None, :, None]  # (k, m, 2)
-        d = np.linalg.norm(candidates_xy[:, None, :, :] - pred[None, :, :, :], axis=3)  # (n, k, m)
+        # (n, k, m): |candidate - prediction|, as np.linalg.norm(axis=3) computes it (dx² + dy², its sqrt)
+        dx = candidates_xy[:, None, :, 0] - pred[None, :, :, 0]
+        dy = candidates_xy[:, None, :, 1] - pred[None, :, :, 1]
+        d = np.sqrt(dx * dx + dy * dy)
         reach = (my_radius + nb.r + params.collision_buffer)[None, :, None]
         hit = d < reach
         any_hit = hit.any(axis=2)  # (n, k)

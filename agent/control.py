@@ -161,7 +161,7 @@ def _relaxed_cell(cell: HalfPlanes, p: np.ndarray, margin: float) -> HalfPlanes:
     """
     shrunk = cell.shrunk(margin)
     offsets = np.maximum(shrunk.offsets, shrunk.normals @ p)
-    return HalfPlanes(shrunk.normals, offsets, cell.origin)
+    return HalfPlanes.trusted(shrunk.normals, offsets, cell.origin)
 
 
 def _stopping_speed_bound(cell: HalfPlanes, p: np.ndarray, th: float, limits: UnicycleLimits, dt: float) -> float:

@@ -77,3 +77,21 @@ def test_positions_at_follows_a_timed_path_and_holds_at_its_end():
     y = np.array([0.0, 0.0, 1.0])
     xy = positions_at(np.array([0.0, 0.5, 1.5, 5.0]), t, x, y, t0=0.0)
     np.testing.assert_allclose(xy, [[0, 0], [0.5, 0], [1, 0.5], [1, 1]])
+
+
+def test_the_terms_distances_are_np_linalg_norms_to_the_bit():
+    """The metric's candidate-to-neighbour distances are computed without the (n, k, m, 2) temporary of
+    np.linalg.norm(axis=3), and give its values exactly (every replan scores the same)."""
+    rng = np.random.default_rng(7)
+    params = CongestionParams()
+    m = sample_times(params).size
+    cands = rng.normal(0, 3, (6, m, 2))
+    nb = Neighbours.moving(rng.normal(0, 3, (9, 2)), rng.normal(0, 0.5, (9, 2)), np.full(9, 0.3))
+    got = congestion_terms(cands, rng.uniform(10, 20, 6), 0.3, nb, params)
+    taus = sample_times(params)
+    pred = nb.p[:, None, :] + nb.v[:, None, :] * taus[None, :, None]
+    d = np.linalg.norm(cands[:, None, :, :] - pred[None, :, :, :], axis=3)
+    crowd = d <= params.crowd_factor * 0.3
+    inv = 1.0 / (np.maximum(taus, params.min_time)[None, None, :] * np.maximum(d, 1e-3))
+    want_nb = np.where(crowd, inv, 0.0).max(axis=2).sum(axis=1)
+    assert crowd.any() and np.array_equal(got[:, 3], want_nb)
