@@ -56,8 +56,10 @@ class Neighbours:
     def of_status(self, *statuses: int) -> np.ndarray:
         """Mask of the neighbours whose status is one of ``statuses`` (np.isin's answer, at a tenth of its
         cost on the few rows a robot has)."""
-        mask = np.zeros(len(self), bool)
-        for s in statuses:
+        if not statuses:
+            return np.zeros(len(self), bool)
+        mask = self.status == statuses[0]
+        for s in statuses[1:]:
             mask |= self.status == s
         return mask
 
