@@ -74,7 +74,9 @@ class NeighbourMemory:
         self.beacons: dict[int, Beacon] = {}
         self._heard: dict[int, float] = {}  # robot -> when its newest beacon arrived (this robot's clock)
         self._anchor: dict[int, tuple[float, float, float]] = {}  # robot -> (x, y, t) where it last moved to
-        self._order: list[int] | None = None  # the robots heard, by id (kept while no new one is heard)
+        self._order: list[int] | None = None  # the robots heard, by id (kept while no new one is heard) ...
+        self._slot: dict[int, int] = {}  # ... each one's row in _xy ...
+        self._xy = np.zeros((0, 2))  # ... and where its newest beacon places it
 
     def hear(self, beacons, t: float | None = None) -> None:
         """Keep the newest beacon of each sender (a delayed older one never replaces a newer), heard at ``t``
@@ -84,6 +86,9 @@ class NeighbourMemory:
                 old = self.beacons.get(b.robot)
                 if old is None or b.t >= old.t:
                     self.beacons[b.robot] = b
+                    row = self._slot.get(b.robot)
+                    if row is not None:
+                        self._xy[row] = (b.x, b.y)
                     self._heard[b.robot] = b.t if t is None else max(float(t), b.t)
                     ax, ay, _ = self._anchor.get(b.robot, (math.inf, math.inf, b.t))
                     if math.hypot(b.x - ax, b.y - ay) >= STILL:
@@ -107,10 +112,17 @@ class NeighbourMemory:
         rows = []
         bound: list[int | None] = []
         x0, y0, reach = xy[0], xy[1], self.sensing_radius
-        if self._order is None or len(self._order) != len(self.beacons):
-            self._order = sorted(self.beacons)
         beacons = self.beacons
-        for rid in self._order:
+        if self._order is None or len(self._order) != len(beacons):
+            self._order = sorted(beacons)
+            self._slot = {rid: i for i, rid in enumerate(self._order)}
+            self._xy = np.array([(beacons[rid].x, beacons[rid].y) for rid in self._order]).reshape(-1, 2)
+        # only those within the sensing radius along each axis can be within it (the exact test below decides)
+        d = np.abs(self._xy - (x0, y0))
+        near = np.flatnonzero((d[:, 0] <= reach) & (d[:, 1] <= reach))
+        order = self._order
+        for i in near.tolist():
+            rid = order[i]
             b = beacons[rid]
             if math.hypot(b.x - x0, b.y - y0) > reach or not self._kept(rid, b, t):
                 continue

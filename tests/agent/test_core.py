@@ -97,6 +97,34 @@ def test_neighbour_memory_keeps_the_newest_beacon_and_forgets_the_old_and_far():
     assert len(mem.around(10.0, (0.0, 0.0))) == 0
 
 
+def test_neighbour_memory_around_is_the_exact_radius_test_over_everyone_heard():
+    """``around`` looks only at the robots within the sensing radius along both axes before its exact test: the
+    same rows, in the same order, as the exact test over every robot heard, while robots move, new ones are heard
+    (in any id order) and some stand exactly on the radius along one axis."""
+    rng = np.random.default_rng(11)
+    mem = NeighbourMemory(0, timeout=2.0, sensing_radius=6.0)
+
+    def everyone(t, xy):
+        keep = [rid for rid in sorted(mem.beacons) if math.hypot(mem.beacons[rid].x - xy[0],
+                                                                  mem.beacons[rid].y - xy[1]) <= 6.0
+                and mem._kept(rid, mem.beacons[rid], t)]
+        return keep
+
+    ids = rng.permutation(np.arange(1, 60))
+    for step in range(40):
+        t = 0.1 * step
+        heard = [_beacon(int(r), float(rng.uniform(-15, 15)), float(rng.uniform(-15, 15)), t=t)
+                 for r in ids[: 20 + step]]
+        heard.append(_beacon(int(ids[0]), 6.0, float(rng.uniform(-1, 1)), t=t))  # on the radius along x
+        mem.hear(heard)
+        xy = (float(rng.uniform(-1, 1)) if step % 2 else 0.0, 0.0)
+        nb = mem.around(t, xy)
+        assert nb.ids.tolist() == everyone(t, xy)
+        for j, rid in enumerate(nb.ids.tolist()):
+            assert nb.p[j].tolist() == [mem.beacons[rid].x, mem.beacons[rid].y]
+    assert len(mem.beacons) == 59
+
+
 def test_a_neighbour_heard_lately_counts_however_late_its_beacons_are():
     """With every beacon 2.5 s late (more than the timeout) the neighbour is still there while its beacons keep
     arriving, its disk grown by its age; once none has arrived for 0.5 s it is gone. (Judged by age alone, a 2 s
