@@ -241,6 +241,29 @@ def test_the_lag_study_table_is_the_committed_sweep():
     assert table in doc
 
 
+def test_every_csv_of_the_lag_study_is_the_main_tables_code_version():
+    """The study's other grids (channels, jitter, ablations, env2, the MovingAI map) were made by the code version
+    that made the main table, and docs/lag-study.md's env2 and ablation cells (SR, makespan: means over seeds)
+    are theirs."""
+    from statistics import mean
+
+    from voronav.world.provenance import versions_of
+
+    repo = Path(__file__).resolve().parents[2]
+    doc = (repo / "docs" / "lag-study.md").read_text()
+    main = versions_of(read_rows(repo / "docs" / "lag-sweep.csv"))
+    for name in ("channels", "jitter", "ablation", "env2", "movingai"):
+        rows = read_rows(repo / "docs" / f"lag-{name}.csv")
+        assert versions_of(rows).keys() == main.keys(), name
+        if name in ("ablation", "env2"):
+            cells: dict = {}
+            for r in rows:
+                cells.setdefault((r["variant"], float(r["beacon_delay_ms"])), []).append(r)
+            for (variant, delay), rs in cells.items():
+                sr, makespan = mean(float(r["success_rate"]) for r in rs), mean(float(r["makespan"]) for r in rs)
+                assert f"{sr:.2f} ({makespan:.1f}" in doc, (name, variant, delay)
+
+
 EXACT_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_length", "makespan",
                  "mean_time_to_goal", "min_separation", "replans", "bookings_granted", "bookings_denied",
                  "messages_delivered", "messages_dropped", "robot_contact", "obstacle_contact")
