@@ -10,6 +10,7 @@ k + 1). Each delivery (each receiver of a broadcast) draws its own loss and jitt
 from __future__ import annotations
 
 import heapq
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,6 +36,12 @@ class Channel:
     stats: ChannelStats = field(default_factory=ChannelStats)
     _queue: list = field(default_factory=list)
     _counter: int = 0
+    # without jitter every delivery takes the same ticks, so deliveries fall due in send order: a FIFO in place of
+    # the heap (the same order, (due, send counter)); anything sent out of that order still goes to the heap
+    _fifo: deque = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        self._fixed = None if self.spec.jitter_ms > 0 else max(0, int(round(self.spec.delay_ms / 1000.0 / self.dt)))
 
     def delay_ticks(self) -> int:
         """Draw one delivery's extra delay in ticks (jitter uniform in ±jitter_ms)."""
@@ -49,7 +56,14 @@ class Channel:
         if self.spec.loss > 0 and float(self.rng.random()) < self.spec.loss:
             self.stats.dropped += 1
             return False
-        due = tick + 1 + self.delay_ticks()
+        if self._fixed is not None:
+            due = tick + 1 + self._fixed
+            if not self._fifo or self._fifo[-1][0] <= due:
+                self._fifo.append((due, self._counter, receiver, message))
+                self._counter += 1
+                return True
+        else:
+            due = tick + 1 + self.delay_ticks()
         heapq.heappush(self._queue, (due, self._counter, receiver, message))
         self._counter += 1
         return True
@@ -57,15 +71,25 @@ class Channel:
     def deliver(self, tick: int) -> list[tuple[int, Any]]:
         """(receiver, message) pairs due at or before ``tick``, oldest first."""
         out = []
-        q = self._queue
-        while q and q[0][0] <= tick:
-            _, _, receiver, message = heapq.heappop(q)
+        q, fifo = self._queue, self._fifo
+        while True:
+            take_fifo = bool(fifo) and fifo[0][0] <= tick
+            take_heap = bool(q) and q[0][0] <= tick
+            if take_fifo and take_heap:  # both due: the older (due tick, then send order) first
+                take_heap = q[0][:2] < fifo[0][:2]
+                take_fifo = not take_heap
+            if take_fifo:
+                _, _, receiver, message = fifo.popleft()
+            elif take_heap:
+                _, _, receiver, message = heapq.heappop(q)
+            else:
+                break
             out.append((receiver, message))
         self.stats.delivered += len(out)
         return out
 
     def pending(self) -> int:
-        return len(self._queue)
+        return len(self._queue) + len(self._fifo)
 
 
 def make_channels(beacons: ChannelSpec, reservation: ChannelSpec, dt: float, seed: int) -> tuple[Channel, Channel]:
