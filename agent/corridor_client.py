@@ -134,7 +134,7 @@ def path_crossings(path: Path, corridors: tuple[Corridor, ...], start_index: int
     if xs.size == 0:
         return out
     for c in corridors:
-        x0, y0, x1, y1 = c.polygon.bounds  # only the samples in its bounding box can be inside
+        x0, y0, x1, y1 = c.bounds  # only the samples in its bounding box can be inside
         near = np.flatnonzero((xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1))
         if near.size == 0:
             continue

@@ -134,7 +134,6 @@ class Lattice:
         xmin, ymin = self.world.bounds[0], self.world.bounds[1]
         k = nearest_heading(theta)
         fx, fy = (x - xmin) / res, (y - ymin) / res
-        r = int(np.ceil(search_radius / res)) + 1
         ix0, iy0 = int(round(fx)), int(round(fy))
         # the nearest point, when it is valid and no other is as near (not within 1e-9 of a half-way tie): the
         # search's own answer, without it
@@ -143,11 +142,14 @@ class Lattice:
             s0 = (iy0 * self.nx + ix0) * NUM_HEADINGS + k
             if self.valid[s0]:
                 return int(s0)
-        return self._nearest_by_search(fx, fy, k, ix0, iy0, r, search_radius, x, y)
+        return self._nearest_by_search(x, y, k, search_radius)
 
-    def _nearest_by_search(self, fx: float, fy: float, k: int, ix0: int, iy0: int, r: int, search_radius: float,
-                           x: float, y: float) -> int:
-        """:meth:`nearest_state` by its search over the points within ``r`` of (ix0, iy0)."""
+    def _nearest_by_search(self, x: float, y: float, k: int, search_radius: float) -> int:
+        """:meth:`nearest_state` (heading bin ``k``) by its search over the points around the nearest one."""
+        res = self.resolution
+        fx, fy = (x - self.world.bounds[0]) / res, (y - self.world.bounds[1]) / res
+        r = int(np.ceil(search_radius / res)) + 1
+        ix0, iy0 = int(round(fx)), int(round(fy))
         ixs, iys = np.meshgrid(np.arange(ix0 - r, ix0 + r + 1), np.arange(iy0 - r, iy0 + r + 1))
         ixs, iys = ixs.ravel(), iys.ravel()
         ok = (ixs >= 0) & (ixs < self.nx) & (iys >= 0) & (iys < self.ny)

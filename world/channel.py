@@ -41,7 +41,7 @@ class Channel:
     _fifo: deque = field(default_factory=deque)
 
     def __post_init__(self) -> None:
-        self._fixed = None if self.spec.jitter_ms > 0 else max(0, int(round(self.spec.delay_ms / 1000.0 / self.dt)))
+        self._fixed = None if self.spec.jitter_ms > 0 else self.delay_ticks()  # no jitter: no draw
 
     def delay_ticks(self) -> int:
         """Draw one delivery's extra delay in ticks (jitter uniform in ±jitter_ms)."""

@@ -124,13 +124,14 @@ class Corridor:
         return (p.x, p.y)
 
     @cached_property
-    def _bounds(self) -> tuple[float, float, float, float]:
+    def bounds(self) -> tuple[float, float, float, float]:
+        """The polygon's bounding box (xmin, ymin, xmax, ymax), computed once."""
         return tuple(float(v) for v in self.polygon.bounds)
 
     def contains(self, x: float, y: float) -> bool:
         """The polygon covers (x, y) (its boundary included); a point outside its bounding box is answered
         without building one (robots ask for every corridor each tick, and most are far away)."""
-        x0, y0, x1, y1 = self._bounds
+        x0, y0, x1, y1 = self.bounds
         if not (x0 <= x <= x1 and y0 <= y <= y1):
             return False
         return self.polygon.covers(Point(x, y))

@@ -109,10 +109,8 @@ def test_nearest_state_takes_the_searchs_answer(room):
               for _ in range(100)]
     checked = 0
     for x, y, th in poses:
-        fx, fy = (x - xmin) / res, (y - ymin) / res
-        r = int(np.ceil(1.0 / res)) + 1
         try:
-            want = lat._nearest_by_search(fx, fy, nearest_heading(th), int(round(fx)), int(round(fy)), r, 1.0, x, y)
+            want = lat._nearest_by_search(x, y, nearest_heading(th), 1.0)
         except PlanningError:
             with pytest.raises(PlanningError):
                 lat.nearest_state(x, y, th)
