@@ -10,7 +10,10 @@ Bookings are made in path order: a chain of corridors is booked only while the r
 chain before it on its path, and what it held further on is released when an earlier chain is lost. A robot
 never holds a corridor beyond one it waits for, so no two robots each hold what the other waits for across the
 room between two doors (found on room-32-32-4: robots on both sides of a 3 m room each held the far door,
-booked 6 m ahead, while waiting for the near one, until the time limit).
+booked 6 m ahead, while waiting for the near one, until the time limit). The same holds within a chain: while
+one of its corridors is denied, the robot (not yet in the chain) holds none of the others (found on
+room-32-32-4: a robot waiting 60 s for the first door of a chain of three doors across two rooms held the third
+door all that time, while the robots of the room behind it waited to come out through it).
 """
 
 from __future__ import annotations
@@ -225,11 +228,15 @@ class CorridorClient:
                 continue
             # a chain is booked as one: every corridor of it once its first entry is near
             to_chain = float(path.s[live[0].entry_index] - here)
-            for cr in live:
-                wanted.add(cr.corridor)
-                self._book_crossing(t, path, progress, xy, cr, to_chain, out)
             in_chain = any(self.corridors[cr.corridor].contains(*xy) or
                            (cr.corridor in self.bookings and self.bookings[cr.corridor].entered) for cr in live)
+            # ... and held as one: while a corridor of it is an obstacle (denied), the rest of it is not held
+            # for nothing (released below, as not wanted): a robot waiting for one door of a chain must not
+            # keep the chain's other doors from robots coming the other way
+            whole = in_chain or not any(cr.corridor in self.blocked_until for cr in live)
+            for cr in live if whole else ():
+                wanted.add(cr.corridor)
+                self._book_crossing(t, path, progress, xy, cr, to_chain, out)
             if not in_chain and not all(self.holds(cr.corridor) for cr in live):
                 limit = path.s[live[0].entry_index] - p.standoff
                 out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))

@@ -269,6 +269,27 @@ def test_a_chain_with_a_denied_corridor_is_not_entered():
     assert c.blocked_by[right.id] == 8
 
 
+def test_a_robot_waiting_for_one_corridor_of_a_chain_holds_none_of_the_others():
+    """Granted the left aisle, denied the right one of the same chain: it gives the left one up at once (held
+    while it waits, it would keep the robots coming the other way out for nothing), books nothing of the chain
+    while the denial lasts and books the whole chain again after it."""
+    cs = detect_corridors(_tee_world(), 0.3)
+    left = next(c for c in cs if c.centre[0] < 9 and c.centre[1] > 5)
+    right = next(c for c in cs if c.centre[0] > 11)
+    path = _line([(0.5, 5.5), (19.5, 5.5)])
+    c = CorridorClient(4, cs, CorridorParams(reserve_distance=3.0, standoff=1.0, block_margin=1.0))
+    reqs = c.update(0.0, path, 1, 0, (0.5, 5.5), []).requests
+    replies = [_reply(r, DENIED if r.corridor == right.id else GRANTED, 0.5, until=10.0, holder=8) for r in reqs]
+    out = c.update(0.5, path, 1, 0, (0.5, 5.5), replies)
+    assert [(r.op, r.corridor) for r in out.requests] == [(RELEASE, left.id)]
+    assert not c.holds(left.id) and c.bookings == {}
+    for t in np.arange(1.0, 11.0, 0.5):  # the denial lasts until 10 + 1 s: nothing of the chain is booked
+        out = c.update(float(t), path, 1, 0, (0.5, 5.5), [])
+        assert out.requests == [] and out.stop_index is not None
+    out = c.update(11.5, path, 1, 0, (0.5, 5.5), [])
+    assert sorted((r.op, r.corridor) for r in out.requests) == sorted([(BOOK, left.id), (BOOK, right.id)])
+
+
 # two one-cell doors 3 m apart along x = 5 (a 3 m room between them): y in [8, 9] and [5, 6]
 ROOM = WorldMap((0.0, 0.0, 10.0, 14.0), (box(0, 8, 4.5, 9), box(5.5, 8, 10, 9), box(0, 5, 4.5, 6), box(5.5, 5, 10, 6)))
 
