@@ -233,10 +233,10 @@ class CorridorClient:
             # ... and held as one: while a corridor of it is an obstacle (denied), the rest of it is not held
             # for nothing (released below, as not wanted): a robot waiting for one door of a chain must not
             # keep the chain's other doors from robots coming the other way
-            whole = in_chain or not any(cr.corridor in self.blocked_until for cr in live)
-            for cr in live if whole else ():
-                wanted.add(cr.corridor)
-                self._book_crossing(t, path, progress, xy, cr, to_chain, out)
+            if in_chain or not any(cr.corridor in self.blocked_until for cr in live):
+                for cr in live:
+                    wanted.add(cr.corridor)
+                    self._book_crossing(t, path, progress, xy, cr, to_chain, out)
             if not in_chain and not all(self.holds(cr.corridor) for cr in live):
                 limit = path.s[live[0].entry_index] - p.standoff
                 out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))
