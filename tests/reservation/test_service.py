@@ -18,6 +18,7 @@ from voronav.world.messages import (
     ERROR,
     FORWARD,
     GRANTED,
+    Progress,
     ReplyBatch,
     RequestBatch,
     ReservationReply,
@@ -161,9 +162,13 @@ def test_a_result_that_is_not_this_runs_summary_does_not_end_the_service(service
     router, _, keys = service
     for junk in (b"x", json.dumps({"ok": True, "run": "another-run"}).encode(), b"{}"):
         router.put(keys.result, junk)
-    time.sleep(0.5)  # the service would have seen them by now (what is asserted is that it is still there)
+    # a barrier instead of a fixed wait: a progress put after them, on the same session, reaches the service
+    # after them; once a batch at its time is no longer refused as ahead of the world, the service has seen all
+    router.put(keys.progress, encode(Progress(1000, 100.0, 10, 0, 0, 10, 0)))
+    assert _wait(lambda: _batch(router, keys, 100.0)[1] is not None), \
+        "the service never saw the progress put after the results"
     assert list(router.liveliness().get(keys.alive_service, timeout=1.0))
-    ok = decode(bytes(_ask(router, keys, ReservationRequest(1, 9, 0.0, "z", BOOK, 4, FORWARD, 0.0, 3.0)).ok
+    ok = decode(bytes(_ask(router, keys, ReservationRequest(1, 9, 100.0, "z", BOOK, 4, FORWARD, 100.0, 103.0)).ok
                       .payload), ReservationReply)
     assert ok.status == GRANTED
 
