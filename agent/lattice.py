@@ -97,7 +97,10 @@ class Lattice:
 
     def state_pose(self, s) -> np.ndarray:
         """(x, y, θ) of state indices, shape (..., 3)."""
-        ix, iy, k = self.state_cell(s)
+        return self.pose_of_cell(*self.state_cell(s))
+
+    def pose_of_cell(self, ix, iy, k) -> np.ndarray:
+        """(x, y, θ) of lattice points and headings (:meth:`state_cell`'s answer), shape (..., 3)."""
         xmin, ymin = self.world.bounds[0], self.world.bounds[1]
         return np.stack([xmin + ix * self.resolution, ymin + iy * self.resolution, self.angles[k]], axis=-1)
 

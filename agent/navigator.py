@@ -161,12 +161,10 @@ class Navigator:
         ok = np.isfinite(costs)
         targets, costs = targets[ok], costs[ok]
         taus = sample_times(self.congestion)
-        runs = []
-        for succ, total in zip(targets, costs):
-            seq = [int(s0)] + self.planner.state_sequence(int(succ), self.field,
-                                                          max_steps=self.params.candidate_steps)
-            cx, cy, ct = self.planner.timed_xy_from_states(seq)
-            runs.append((float(total), cx, cy, positions_at(taus, ct, cx, cy)))
+        seqs = [[int(s0)] + self.planner.state_sequence(int(succ), self.field, max_steps=self.params.candidate_steps)
+                for succ in targets]
+        runs = [(float(total), cx, cy, positions_at(taus, ct, cx, cy))
+                for total, (cx, cy, ct) in zip(costs, self.planner.timed_xy_of_many(seqs))]
         self._candidate_memo = (self.field, s0, targets, runs)
         return targets, runs
 

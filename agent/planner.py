@@ -365,13 +365,18 @@ class Planner:
         """The states as an array, their poses, and the primitive piece of each edge between them."""
         lat = self.lattice
         seq = np.asarray(states, np.int64)
-        poses0 = lat.state_pose(seq)
         ix, iy, k = lat.state_cell(seq)
-        keys = zip(k[:-1].tolist(), np.diff(ix).tolist(), np.diff(iy).tolist(), k[1:].tolist())
+        poses0 = lat.pose_of_cell(ix, iy, k)
+        return seq, poses0, self._edge_pieces(states, k.tolist(), np.diff(ix).tolist(), np.diff(iy).tolist(),
+                                              0, seq.size)
+
+    def _edge_pieces(self, states, k: list, dix: list, diy: list, a: int, b: int) -> list[tuple]:
+        """The primitive piece of each edge between the states a..b-1 of lists of headings ``k`` and cell steps
+        ``dix``, ``diy`` (each step from one state to the next)."""
         try:
-            return seq, poses0, [self._pieces[key] for key in keys]
+            return [self._pieces[(k[i], dix[i], diy[i], k[i + 1])] for i in range(a, b - 1)]
         except KeyError as exc:
-            raise PlanningError(f"states {states} are not joined by lattice edges: no primitive {exc}") from None
+            raise PlanningError(f"states {list(states)} are not joined by lattice edges: no primitive {exc}") from None
 
     @staticmethod
     def _timed_xy(poses0: np.ndarray, pieces: list[tuple]) -> tuple[np.ndarray, ...]:
@@ -402,10 +407,51 @@ class Planner:
     def timed_xy_from_states(self, states: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, t) of :meth:`path_from_states`'s path, the same values, without its headings and arc length
         (what scoring a candidate needs)."""
-        seq, poses0, pieces = self._pieces_of(states)
-        if not pieces:
-            return poses0[:, 0].copy(), poses0[:, 1].copy(), np.zeros(1)
-        return self._timed_xy(poses0, pieces)[:3]
+        return self.timed_xy_of_many([states])[0]
+
+    def timed_xy_of_many(self, sequences: list[list[int]]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """:meth:`timed_xy_from_states` of each sequence, the same values (each piece's samples added to its
+        start as :meth:`_timed_xy` adds them, its time offset the same running sum), with one pass over the
+        lattice and one array operation of each kind for all of them (a congestion replan scores the paths
+        through every successor). The answers are views of one array each for x, y and t."""
+        lat = self.lattice
+        flat = np.fromiter((s for seq in sequences for s in seq), np.int64)
+        ix, iy, k = lat.state_cell(flat)
+        poses = lat.pose_of_cell(ix, iy, k)
+        kl, dix, diy = k.tolist(), np.diff(ix).tolist(), np.diff(iy).tolist()
+        pieces: list[tuple] = []
+        t_off: list[float] = []  # each piece's start time along its sequence (the running sum of costs)
+        edge_from: list[int] = []  # the flat index of each piece's first state
+        firsts: list[int] = []
+        heads: list[int] = []  # where each sequence's values begin in the answer's arrays: its first point ...
+        ends: list[int] = []  # ... then its pieces' samples, up to here
+        a = end = 0
+        for seq in sequences:
+            b = a + len(seq)
+            own = self._edge_pieces(seq, kl, dix, diy, a, b)
+            acc = 0.0
+            heads.append(end)
+            end += 1
+            for pc in own:
+                t_off.append(acc)
+                acc = acc + pc[4]
+                end += pc[0].shape[0]
+            ends.append(end)
+            pieces += own
+            edge_from += range(a, b - 1)
+            firsts.append(a)
+            a = b
+        counts = np.fromiter((pc[0].shape[0] for pc in pieces), np.int64, len(pieces))
+        x, y, t = np.empty(end), np.empty(end), np.empty(end)
+        x[heads], y[heads], t[heads] = poses[firsts, 0], poses[firsts, 1], 0.0
+        if pieces:
+            where = np.ones(x.size, bool)
+            where[heads] = False
+            seg = np.concatenate([pc[0] for pc in pieces])
+            x[where] = np.repeat(poses[edge_from, 0], counts) + seg[:, 0]
+            y[where] = np.repeat(poses[edge_from, 1], counts) + seg[:, 1]
+            t[where] = np.repeat(np.asarray(t_off), counts) + np.concatenate([pc[2] for pc in pieces])
+        return [(x[h:e], y[h:e], t[h:e]) for h, e in zip(heads, ends)]
 
     def _build_pieces(self) -> dict[tuple[int, int, int, int], tuple]:
         """Per (start heading, dx, dy, end heading): the cheapest primitive's samples after its first, their arc

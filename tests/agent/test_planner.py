@@ -53,17 +53,24 @@ def test_bellman_successor_costs(env1_lattice):
 
 
 def test_a_candidates_timed_positions_are_its_paths_to_the_last_bit(env1_lattice):
-    """Congestion replanning scores candidates by their (x, y, t) alone (timed_xy_from_states): exactly the
-    path's values, for sequences of every length down to a single state."""
+    """Congestion replanning scores candidates by their (x, y, t) alone (timed_xy_from_states, and
+    timed_xy_of_many for all of a replan's candidates at once): exactly the path's values, for sequences of every
+    length down to a single state."""
     planner = Planner(env1_lattice)
     ctg = planner.cost_to_go((12.0, 2.0))
     rng = np.random.default_rng(2)
     finite = np.flatnonzero(np.isfinite(ctg.cost))
-    for s in rng.choice(finite, 200, replace=False):
-        seq = planner.state_sequence(int(s), ctg, max_steps=int(rng.integers(0, 20)))
-        path = planner.path_from_states(seq)
+    seqs = [planner.state_sequence(int(s), ctg, max_steps=int(rng.integers(0, 20)))
+            for s in rng.choice(finite, 200, replace=False)]
+    assert min(map(len, seqs)) == 1
+    paths = [planner.path_from_states(seq) for seq in seqs]
+    for seq, path in zip(seqs, paths):
         x, y, t = planner.timed_xy_from_states(seq)
         assert np.array_equal(x, path.x) and np.array_equal(y, path.y) and np.array_equal(t, path.t)
+    for (x, y, t), path in zip(planner.timed_xy_of_many(seqs[:7]) + planner.timed_xy_of_many(seqs[7:]), paths,
+                               strict=True):
+        assert np.array_equal(x, path.x) and np.array_equal(y, path.y) and np.array_equal(t, path.t)
+    assert planner.timed_xy_of_many([]) == []
 
 
 def test_a_fields_one_byte_hops_decode_to_the_searchs_next_states(env1_lattice):
