@@ -168,7 +168,7 @@ class CorridorGate:
         if not len(nb):
             return GateDecision(stop_index)
         d = np.hypot(nb.p[:, 0] - e[0], nb.p[:, 1] - e[1])
-        moving = nb.status == DRIVING
+        moving = nb.status == int(DRIVING)
         if nb.still is not None:
             moving = moving & (nb.still < p.queue_patience)
         if nb.bound_for is not None:  # in this queue: bound for the corridor, or coming out of it

@@ -128,6 +128,7 @@ class MakeWay:
         self._moved_at = -math.inf  # when the route was planned or last advanced on
         self._leaving = False  # True: away from the goal (on the way to a spot, or at one)
         self._searched_at = -math.inf  # when it last looked for a spot and found none
+        self._spot_memo: tuple | None = None  # (what route_to_spot was asked, its answer) the last time
         self.asks: tuple[int, ...] = ()  # parked robots it asks to make way in turn (its beacon's waits_on) ...
         self.ask_aim: list[float] = []  # ... and the way it would take (its beacon's aim)
         self.times = 0  # how often it made way
@@ -264,12 +265,26 @@ class MakeWay:
         return np.column_stack([X.flat[cells], Y.flat[cells]])
 
     def route_to_spot(self, xy: np.ndarray, askers: list[Beacon], nb: Neighbours) -> np.ndarray | None:
-        """The route to the nearest spot clear of every asker's path and of every neighbour; None if none."""
+        """The route to the nearest spot clear of every asker's path and of every neighbour; None if none.
+        The answer depends on nothing else (the walls are fixed), so the last one is kept: a robot in a standoff
+        asks again every tick, standing where it stood among neighbours that stand still too."""
+        paths = [(beacon_path(b), float(b.radius)) for b in askers]
+        key = (float(xy[0]), float(xy[1]), tuple((q.tobytes(), r) for q, r in paths), nb.p.tobytes(),
+               nb.r.tobytes())
+        if self._spot_memo is not None and self._spot_memo[0] == key:
+            route = self._spot_memo[1]
+        else:
+            route = self._route_to_spot(xy, paths, nb)
+            self._spot_memo = (key, route)
+        return None if route is None else route.copy()
+
+    def _route_to_spot(self, xy: np.ndarray, paths: list[tuple[np.ndarray, float]], nb: Neighbours
+                       ) -> np.ndarray | None:
         p = self.params
         X, Y, free, dist, pred, start = self._search(xy, nb)
         ok = free & np.isfinite(dist)
-        for b in askers:
-            ok &= distance_to_polyline(X, Y, beacon_path(b)) >= self.radius + b.radius + p.margin
+        for path, r in paths:
+            ok &= distance_to_polyline(X, Y, path) >= self.radius + r + p.margin
         for j in range(len(nb)):
             ok &= np.hypot(X - nb.p[j, 0], Y - nb.p[j, 1]) >= self.radius + float(nb.r[j]) + p.neighbour_margin
         if not ok.any():

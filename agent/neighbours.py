@@ -58,9 +58,9 @@ class Neighbours:
         cost on the few rows a robot has)."""
         if not statuses:
             return np.zeros(len(self), bool)
-        mask = self.status == statuses[0]
+        mask = self.status == int(statuses[0])  # a plain int: numpy compares an IntEnum member 5 x slower
         for s in statuses[1:]:
-            mask |= self.status == s
+            mask |= self.status == int(s)
         return mask
 
 

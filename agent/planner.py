@@ -145,7 +145,7 @@ def _rows(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     total = int(counts.sum())
     owner = np.repeat(np.arange(rows.size), counts)
     first = np.cumsum(counts) - counts
-    return np.arange(total, dtype=np.int64) + (starts - first)[owner], owner
+    return np.arange(total, dtype=np.int64) + np.repeat(starts - first, counts), owner
 
 
 @dataclass(frozen=True)

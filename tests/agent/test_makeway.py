@@ -175,3 +175,25 @@ def test_parked_twice_in_a_corridor_the_robots_make_way_in_turn_and_every_robot_
         result = run_inprocess(sc, variant=variant)
         assert result.end_reason == "all arrived" and result.metrics.collided == 0, variant
 
+
+
+def test_the_route_to_a_spot_asked_again_is_the_one_searched_afresh():
+    """route_to_spot keeps its last answer for the same question (a robot in a standoff asks every tick): asked
+    again, or after other questions, each answer is what a fresh MakeWay searches; one that changed (the robot
+    moved, a neighbour moved, the asker announced another path) is searched again."""
+    mw = MakeWay(0, R, (0.0, 0.0), corridor_clearance, MakeWayParams())
+    aim = [x for k in range(1, 13) for x in (-2.0 + 0.5 * k, 0.0)]
+    b, other = asker(-1.0, 0.0, aim=aim), asker(3.5, -1.0, robot=2, waits_on=())  # in the room beyond
+    questions = [(np.array([0.0, 0.0]), [b], neighbours_of(b, other)),
+                 (np.array([0.0, 0.0]), [b], neighbours_of(b, other)),  # the same again
+                 (np.array([0.1, 0.0]), [b], neighbours_of(b, other)),  # the robot moved
+                 (np.array([0.1, 0.0]), [b], neighbours_of(b, replace(other, y=1.0))),  # a neighbour moved
+                 (np.array([0.1, 0.0]), [replace(b, aim=aim[:4])], neighbours_of(b, replace(other, y=1.0)))]
+    answers = [mw.route_to_spot(*q) for q in questions]
+    fresh = [MakeWay(0, R, (0.0, 0.0), corridor_clearance, MakeWayParams()).route_to_spot(*q) for q in questions]
+    assert all(a is not None for a in answers)
+    for a, f in zip(answers, fresh, strict=True):
+        assert np.array_equal(a, f)
+    assert not np.array_equal(answers[2][-1], answers[3][-1])  # the moved neighbour changes the spot
+    answers[0][0, 0] = 99.0  # an answer is the caller's: changing it changes no later answer
+    assert np.array_equal(mw.route_to_spot(*questions[1]), fresh[1])
