@@ -226,20 +226,35 @@ def max_step_inside(cell: HalfPlanes, p: Sequence[float] | np.ndarray, direction
                     max_dist: float) -> float:
     """Largest d in [0, max_dist] with ``p + d·u`` inside the cell (the cell is convex, so the whole segment is);
     0 when p itself is outside."""
-    p = np.asarray(p, dtype=np.float64).reshape(2)
-    u = np.asarray(direction_unit, dtype=np.float64).reshape(2)
-    if max_dist <= 0.0:
-        return 0.0
-    if len(cell) == 0:
-        return float(max_dist)
-    slack = cell.offsets - cell.normals @ p
-    if (slack < 0.0).any():
-        return 0.0
-    rate = cell.normals @ u
-    ahead = rate > 0.0  # only planes the motion approaches can stop it
-    if not ahead.any():
-        return float(max_dist)
-    return float(min(max_dist, (slack[ahead] / rate[ahead]).min()))
+    return StepsFrom(cell, np.asarray(p, dtype=np.float64).reshape(2)).max_step(
+        np.asarray(direction_unit, dtype=np.float64).reshape(2), max_dist)
+
+
+class StepsFrom:
+    """:func:`max_step_inside` from one point of one cell in several directions (the controller asks it for
+    the stop and for each probe of the tick's arc): the slack of every plane at the point is computed once, the
+    same values each time."""
+
+    __slots__ = ("cell", "slack", "outside")
+
+    def __init__(self, cell: HalfPlanes, p: np.ndarray) -> None:
+        self.cell = cell
+        self.slack = cell.offsets - cell.normals @ p if len(cell) else None
+        self.outside = bool((self.slack < 0.0).any()) if self.slack is not None else False
+
+    def max_step(self, u: np.ndarray, max_dist: float) -> float:
+        """Largest d in [0, max_dist] with ``p + d·u`` inside the cell, for a unit ``u`` (float64, shape (2,))."""
+        if max_dist <= 0.0:
+            return 0.0
+        if self.slack is None:
+            return float(max_dist)
+        if self.outside:
+            return 0.0
+        rate = self.cell.normals @ u
+        ahead = rate > 0.0  # only planes the motion approaches can stop it
+        if not ahead.any():
+            return float(max_dist)
+        return float(min(max_dist, (self.slack[ahead] / rate[ahead]).min()))
 
 
 def furthest_inside_along_path(cell: HalfPlanes, xs: np.ndarray, ys: np.ndarray, start_index: int,

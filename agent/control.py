@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from voronav.agent.bvc import HalfPlanes, max_step_inside
+from voronav.agent.bvc import HalfPlanes, StepsFrom
 from voronav.world.scenario import RobotSpec
 
 
@@ -113,11 +113,11 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
     # ---- (2) BVC: stop inside the cell
     safe = None
     if cell is not None and len(cell):
-        safe = _relaxed_cell(cell, p, params.stop_margin)
-        v_stop = _stopping_speed_bound(safe, p, th, limits, dt)
+        safe = StepsFrom(_relaxed_cell(cell, p, params.stop_margin), p)
+        v_stop = _stopping_speed_bound(safe, th, limits, dt)
 
         def bound(omega: float) -> float:
-            return min(v_stop, _arc_speed_bound(safe, p, th, omega, dt, max(v, v_floor)))
+            return min(v_stop, _arc_speed_bound(safe, th, omega, dt, max(v, v_floor)))
 
         b = bound(w)
         if b >= v_floor:
@@ -127,9 +127,9 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
             # the drive allows and, if some reachable turn rate keeps at least this tick's arc inside, take the one
             # closest to the wanted ω.
             v = v_floor
-            if _arc_speed_bound(safe, p, th, w, dt, v_floor) < v_floor:
+            if _arc_speed_bound(safe, th, w, dt, v_floor) < v_floor:
                 options = [om for om in (clamp(0.0, w_lo, w_hi), w_lo, w_hi)
-                           if _arc_speed_bound(safe, p, th, om, dt, v_floor) >= v_floor]
+                           if _arc_speed_bound(safe, th, om, dt, v_floor) >= v_floor]
                 if options:
                     w = min(options, key=lambda om: abs(om - w))
 
@@ -146,7 +146,7 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
             kept = clamp(omega_now * v_floor / v_now, w_lo, w_hi) if v_now > 1e-9 else w
             options = [om for om in (kept, w_lo, w_hi, clamp(0.0, w_lo, w_hi))
                        if _clear(clearance, p, th, om, dt, v_floor, limits, need) and
-                       (safe is None or _arc_speed_bound(safe, p, th, om, dt, v_floor) >= v_floor)]
+                       (safe is None or _arc_speed_bound(safe, th, om, dt, v_floor) >= v_floor)]
             if options:
                 w = min(options, key=lambda om: abs(om - w))
     return float(v), float(w)
@@ -164,22 +164,22 @@ def _relaxed_cell(cell: HalfPlanes, p: np.ndarray, margin: float) -> HalfPlanes:
     return HalfPlanes.trusted(shrunk.normals, offsets, cell.origin)
 
 
-def _stopping_speed_bound(cell: HalfPlanes, p: np.ndarray, th: float, limits: UnicycleLimits, dt: float) -> float:
+def _stopping_speed_bound(cell: StepsFrom, th: float, limits: UnicycleLimits, dt: float) -> float:
     """Largest v whose straight run ``v·dt + v²/(2 a_max)`` along the heading stays in the cell."""
     u = np.array([math.cos(th), math.sin(th)])
     a = limits.a_max
     reach = limits.v_max * dt + limits.v_max ** 2 / (2 * a) + 1.0
-    d = max_step_inside(cell, p, u, reach)
+    d = cell.max_step(u, reach)
     # Positive root of v²/(2a) + v·dt - d = 0.
     return a * (-dt + math.sqrt(dt * dt + 2.0 * d / a))
 
 
-def _linear_speed_bound(cell: HalfPlanes, p: np.ndarray, disp_per_v: np.ndarray, v_cap: float) -> float:
-    """Largest v <= v_cap with ``p + v·disp_per_v`` inside the (convex) cell."""
+def _linear_speed_bound(cell: StepsFrom, disp_per_v: np.ndarray, v_cap: float) -> float:
+    """Largest v <= v_cap with ``p + v·disp_per_v`` inside the (convex) cell, p its point."""
     length = float(np.hypot(disp_per_v[0], disp_per_v[1]))
     if length < 1e-15:
         return v_cap
-    return max_step_inside(cell, p, disp_per_v / length, v_cap * length) / length
+    return cell.max_step(disp_per_v / length, v_cap * length) / length
 
 
 def _arc_probe_points(th: float, omega: float, dt: float) -> list[np.ndarray]:
@@ -195,9 +195,10 @@ def _arc_probe_points(th: float, omega: float, dt: float) -> list[np.ndarray]:
     return [arc_displacement(th, 1.0, omega, f * dt) for f in np.linspace(1.0 / 16, 1.0, 16)]
 
 
-def _arc_speed_bound(cell: HalfPlanes, p: np.ndarray, th: float, omega: float, dt: float, v_cap: float) -> float:
-    """Largest v <= v_cap whose arc at (v, ω) over dt stays in the cell (scaling v scales the arc about p)."""
-    return min(_linear_speed_bound(cell, p, d, v_cap) for d in _arc_probe_points(th, omega, dt))
+def _arc_speed_bound(cell: StepsFrom, th: float, omega: float, dt: float, v_cap: float) -> float:
+    """Largest v <= v_cap whose arc at (v, ω) over dt stays in the cell (scaling v scales the arc about p, the
+    cell's point)."""
+    return min(_linear_speed_bound(cell, d, v_cap) for d in _arc_probe_points(th, omega, dt))
 
 
 def _clear(clearance: Callable[[float, float], float], p: np.ndarray, th: float, omega: float, dt: float,

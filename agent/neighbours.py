@@ -81,18 +81,23 @@ class NeighbourMemory:
     def hear(self, beacons, t: float | None = None) -> None:
         """Keep the newest beacon of each sender (a delayed older one never replaces a newer), heard at ``t``
         (default: when it was sent)."""
+        me, store, slot, heard, anchor = self.me, self.beacons, self._slot, self._heard, self._anchor
+        now = None if t is None else float(t)
         for b in beacons:
-            if b.robot != self.me:
-                old = self.beacons.get(b.robot)
-                if old is None or b.t >= old.t:
-                    self.beacons[b.robot] = b
-                    row = self._slot.get(b.robot)
-                    if row is not None:
-                        self._xy[row] = (b.x, b.y)
-                    self._heard[b.robot] = b.t if t is None else max(float(t), b.t)
-                    ax, ay, _ = self._anchor.get(b.robot, (math.inf, math.inf, b.t))
-                    if math.hypot(b.x - ax, b.y - ay) >= STILL:
-                        self._anchor[b.robot] = (b.x, b.y, b.t)
+            rid = b.robot
+            if rid == me:
+                continue
+            old = store.get(rid)
+            if old is not None and not b.t >= old.t:
+                continue
+            store[rid] = b
+            row = slot.get(rid)
+            if row is not None:
+                self._xy[row] = (b.x, b.y)
+            heard[rid] = b.t if now is None else max(now, b.t)
+            a = anchor.get(rid)
+            if a is None or math.hypot(b.x - a[0], b.y - a[1]) >= STILL:
+                anchor[rid] = (b.x, b.y, b.t)
 
     def _kept(self, rid: int, b: Beacon, t: float) -> bool:
         """A robot counts while its newest beacon is at most ``timeout`` old, or while its beacons still arrive
@@ -120,14 +125,16 @@ class NeighbourMemory:
         # only those within the sensing radius along each axis can be within it (the exact test below decides)
         d = np.abs(self._xy - (x0, y0))
         near = np.flatnonzero((d[:, 0] <= reach) & (d[:, 1] <= reach))
-        order = self._order
+        order, timeout, heard, anchor = self._order, self.timeout, self._heard, self._anchor
         for i in near.tolist():
             rid = order[i]
             b = beacons[rid]
-            if math.hypot(b.x - x0, b.y - y0) > reach or not self._kept(rid, b, t):
+            # within the sensing radius, and counts now (_kept)
+            if math.hypot(b.x - x0, b.y - y0) > reach or not (t - b.t <= timeout or t - heard[rid] <= STILL_HEARD):
                 continue
-            rows.append((b.x, b.y, b.v * math.cos(b.theta), b.v * math.sin(b.theta), b.radius, t - b.t, rid,
-                         b.status, abs(b.v), t - self._anchor[rid][2]))
+            v, th = b.v, b.theta
+            rows.append((b.x, b.y, v * math.cos(th), v * math.sin(th), b.radius, t - b.t, rid, int(b.status), abs(v),
+                         t - anchor[rid][2]))
             bound.append(b.bound_for)
         if not rows:
             return Neighbours.empty()
