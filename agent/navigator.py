@@ -161,8 +161,8 @@ class Navigator:
         ok = np.isfinite(costs)
         targets, costs = targets[ok], costs[ok]
         taus = sample_times(self.congestion)
-        seqs = [[int(s0)] + self.planner.state_sequence(int(succ), self.field, max_steps=self.params.candidate_steps)
-                for succ in targets]
+        seqs = [[int(s0)] + seq for seq in self.planner.state_sequences(targets, self.field,
+                                                                         self.params.candidate_steps)]
         runs = [(float(total), cx, cy, positions_at(taus, ct, cx, cy))
                 for total, (cx, cy, ct) in zip(costs, self.planner.timed_xy_of_many(seqs))]
         self._candidate_memo = (self.field, s0, targets, runs)

@@ -361,6 +361,28 @@ class Planner:
             nxt = ctg.next_of(nxt)
         return seq
 
+    def state_sequences(self, starts: np.ndarray, ctg: CostToGo, max_steps: int) -> list[list[int]]:
+        """:meth:`state_sequence` of each start with ``max_steps`` (the same lists), every start's next state
+        looked up in one array operation per step (a congestion replan follows the path through each successor);
+        PlanningError when some start cannot reach the goal."""
+        cur = np.asarray(starts, np.int64).reshape(-1)
+        if cur.size and not np.isfinite(ctg.cost[cur]).all():
+            bad = int(cur[np.flatnonzero(~np.isfinite(ctg.cost[cur]))[0]])
+            raise PlanningError(f"goal {ctg.goal} is unreachable from state {bad}")
+        out = [[s] for s in cur.tolist()]
+        live = np.arange(cur.size)
+        for _ in range(max_steps):
+            h = ctg.hop[cur[live]]
+            go = h != _NO_HOP
+            live, h = live[go], h[go]
+            if live.size == 0:
+                break
+            nxt = ctg.fwd_indices[ctg.fwd_indptr[cur[live]].astype(np.int64) + h]
+            cur[live] = nxt
+            for i, s in zip(live.tolist(), nxt.tolist()):
+                out[i].append(s)
+        return out
+
     def _pieces_of(self, states: list[int]) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
         """The states as an array, their poses, and the primitive piece of each edge between them."""
         lat = self.lattice

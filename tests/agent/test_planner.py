@@ -214,3 +214,23 @@ def test_the_repairs_walk_is_the_breadth_first_order_of_the_dijkstra_tree(env1_l
         got = planner._subtrees(base, seeds, mask)
         assert seeds.size and want.size > seeds.size
         np.testing.assert_array_equal(got, want)
+
+
+def test_the_sequences_from_many_starts_are_each_starts_own(env1_lattice):
+    """state_sequences (a replan's successors all at once) gives each start's state_sequence: the same states,
+    ending at the goal or after max_steps, whichever comes first; and refuses a start that cannot reach the
+    goal as state_sequence does."""
+    planner = Planner(env1_lattice)
+    ctg = planner.cost_to_go((12.0, 2.0))
+    rng = np.random.default_rng(5)
+    finite = np.flatnonzero(np.isfinite(ctg.cost))
+    near_goal = finite[np.argsort(ctg.cost[finite])[:20]]  # goal states and states a few steps from them
+    starts = np.concatenate([near_goal, rng.choice(finite, 40, replace=False)])
+    for steps in (0, 1, 14, 400):
+        want = [planner.state_sequence(int(s), ctg, max_steps=steps) for s in starts]
+        assert planner.state_sequences(starts, ctg, steps) == want
+    assert any(len(q) == 1 for q in want) and max(map(len, want)) > 15  # some end at the goal, some go on
+    assert planner.state_sequences(np.zeros(0, np.int64), ctg, 14) == []
+    unreachable = np.flatnonzero(~np.isfinite(ctg.cost))[:1]
+    with pytest.raises(PlanningError, match="unreachable"):
+        planner.state_sequences(np.concatenate([starts[:3], unreachable]), ctg, 14)
