@@ -158,7 +158,9 @@ def buffered_voronoi_cell(p_i: Sequence[float] | np.ndarray, r_i: float, neighbo
         normals[coincident] = np.stack([sign[coincident], np.zeros(int(coincident.sum()))], axis=1)
     rel = np.where(coincident, 0.0, dist)
     rel_offsets = 0.5 * (rel - r_i - r_j) - lag  # relative to p_i, along the normal
-    return HalfPlanes(normals, rel_offsets + normals @ p_i, p_i)
+    origin = p_i.view()  # read-only, as the constructor makes it (p_i may be a view of the caller's pose)
+    origin.setflags(write=False)
+    return HalfPlanes.trusted(normals, rel_offsets + normals @ p_i, origin)  # float64 (k, 2), (k,), (2,)
 
 
 def paper_printed_cell(p_i: np.ndarray, r_i: float, neighbours_p: np.ndarray) -> HalfPlanes:
