@@ -55,6 +55,7 @@ DEFAULT_VARIANTS: tuple[str, ...] = ("full", "bvc", "independent")
 DEFAULT_SCENS: tuple[int, ...] = (1, 2, 3)
 DEFAULT_CELL_SIZE = 1.0
 DEFAULT_OUTPUT = "runs/maps.csv"
+DEFAULT_PERTURB_BY = 0.01  # m: how far --perturb moves each start, at most, along each axis
 BASELINE = "independent"  # the path ratio's denominator
 
 PARAMS = ("map", "scen", "agents", "variant", "cell_size")
@@ -64,8 +65,8 @@ _METRIC_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_le
                    "mean_time_to_goal", "min_separation", "replans", "bookings_granted", "bookings_denied",
                    "bookings_expired", "messages_delivered", "messages_dropped", "tick_p50_ms", "tick_p99_ms",
                    "sim_time", "wall_time", "died", "stalled", "robot_contact", "obstacle_contact")
-COLUMNS = ("run_id", *PARAMS, *_METRIC_COLUMNS, "collided_fraction", "deadlocked_fraction", "time_limit",
-           "end_reason", "runner", "mcap", "png", "run_wall_s", "peak_rss_mb", "map_file", "scen_file",
+COLUMNS = ("run_id", *PARAMS, "perturb", "perturb_by", *_METRIC_COLUMNS, "collided_fraction", "deadlocked_fraction",
+           "time_limit", "end_reason", "runner", "mcap", "png", "run_wall_s", "peak_rss_mb", "map_file", "scen_file",
            *PROVENANCE_COLUMNS)
 
 _SUITE_KEYS = ("name", "agents", "variants", "scens", "cell_size", "maps")
@@ -106,6 +107,8 @@ class MapCase:
     agents: int
     variant: str
     cell_size: float = DEFAULT_CELL_SIZE
+    perturb: int = 0  # 0: the scen file's starts; N: each start moved by up to perturb_by m, seeded by N
+    perturb_by: float = DEFAULT_PERTURB_BY
 
     @property
     def map_name(self) -> str:
@@ -120,19 +123,33 @@ class MapCase:
         """A stable id (what resuming matches on), e.g. ``room-32-32-4-r1-n20-full``; a cell size other than 1 m
         adds ``-c<size>``."""
         cell = "" if self.cell_size == DEFAULT_CELL_SIZE else f"-c{self.cell_size:g}"
-        return f"{self.map_name}-{self.scen_name}-n{self.agents}-{self.variant}{cell}"
+        moved = "" if not self.perturb else f"-p{self.perturb}" + (
+            "" if self.perturb_by == DEFAULT_PERTURB_BY else f"x{self.perturb_by:g}")
+        return f"{self.map_name}-{self.scen_name}-n{self.agents}-{self.variant}{cell}{moved}"
 
     def params(self) -> dict[str, Any]:
         """The CSV's parameter columns."""
         return {"map": self.map_name, "scen": self.scen_name, "agents": self.agents, "variant": self.variant,
-                "cell_size": self.cell_size}
+                "cell_size": self.cell_size, "perturb": self.perturb,
+                "perturb_by": self.perturb_by if self.perturb else 0.0}
 
     def scenario(self):
-        """The run's scenario (its time limit still unset: derived when run)."""
+        """The run's scenario (its time limit still unset: derived when run). With ``perturb`` N, every start
+        is moved by up to ``perturb_by`` m along each axis (uniform, seeded by N alone: every variant and k gets
+        the same moves for the same N, robot by robot)."""
+        from dataclasses import replace
+
         from voronav.world.scenario import movingai_scenario
 
-        return movingai_scenario(self.map, self.scen, agents=self.agents, cell_size=self.cell_size,
-                                 variant=self.variant)
+        sc = movingai_scenario(self.map, self.scen, agents=self.agents, cell_size=self.cell_size,
+                               variant=self.variant)
+        if not self.perturb:
+            return sc
+        import numpy as np
+
+        moves = np.random.default_rng(self.perturb).uniform(-self.perturb_by, self.perturb_by, (len(sc.agents), 2))
+        return replace(sc, agents=tuple(replace(a, start=(a.start[0] + float(dx), a.start[1] + float(dy), a.start[2]))
+                                        for a, (dx, dy) in zip(sc.agents, moves)))
 
 
 @dataclass(frozen=True)
@@ -320,10 +337,16 @@ def _list(value: Any, source: str, key: str) -> list:
 
 
 def expand_suite(maps: Sequence[SuiteMap], *, agents: Sequence[int] | None = None,
-                 variants: Sequence[str] | None = None, scens: Sequence[int] | None = None) -> list[MapCase]:
+                 variants: Sequence[str] | None = None, scens: Sequence[int] | None = None,
+                 perturb: int = 0, perturb_by: float = DEFAULT_PERTURB_BY) -> list[MapCase]:
     """Every case of the suite: each map × its scen files × its k values × its variants. ``agents``,
     ``variants`` and ``scens`` (indices N of ``<map>-random-N.scen``), when given, replace every map's own.
+    ``perturb`` N adds N runs of each case with its starts moved (seeds 1..N, up to ``perturb_by`` m).
     SuiteError for an empty suite or two cases with one run id."""
+    if isinstance(perturb, bool) or not isinstance(perturb, int) or perturb < 0:
+        raise SuiteError(f"--perturb must be a whole number >= 0, got {perturb!r}")
+    if not (isinstance(perturb_by, (int, float)) and math.isfinite(perturb_by) and 0 < perturb_by <= 0.5):
+        raise SuiteError(f"--perturb-by must be a distance in (0, 0.5] m, got {perturb_by!r}")
     if agents is not None:
         agents = _check_counts(agents, "agent counts", source=None, key="--agents")
     if variants is not None:
@@ -336,7 +359,8 @@ def expand_suite(maps: Sequence[SuiteMap], *, agents: Sequence[int] | None = Non
         for scen in files:
             for k in (m.agents if agents is None else agents):
                 for v in (m.variants if variants is None else variants):
-                    cases.append(MapCase(str(m.map), str(scen), int(k), v, m.cell_size))
+                    for seed in range(perturb + 1):
+                        cases.append(MapCase(str(m.map), str(scen), int(k), v, m.cell_size, seed, float(perturb_by)))
     if not cases:
         raise SuiteError("the suite has no runs")
     seen: dict[str, MapCase] = {}
@@ -683,6 +707,7 @@ def markdown_summary(rows: Sequence[dict], *, title: str | None = None, base: st
               "same map and k (– when it was not run). wall s: per run, lattice loading included. peak MB: the largest "
               "resident memory of one run's process (all k robots in one process)."]
     lines += ["", f"Made by {describe_versions(rows)} (`world/provenance.py`)."]
+    lines += _perturbed_spread(rows)
     failed = [r for r in rows if _failed(r)]
     order = {(s["map"], s["agents"], s["variant"]): i for i, s in enumerate(summary)}
     failed.sort(key=lambda r: (order.get((str(r["map"]), int(r["agents"]), str(r["variant"])), 0), str(r["scen"])))
@@ -696,6 +721,39 @@ def markdown_summary(rows: Sequence[dict], *, title: str | None = None, base: st
     if not failed:
         lines.append("none")
     return "\n".join(lines)
+
+
+def _perturbed_spread(rows: Sequence[dict]) -> list[str]:
+    """With runs whose starts were moved (``--perturb``): each case's SR as given and over every run of it, per
+    variant, so a difference between variants can be read against how far one case swings on its own."""
+    moved = [r for r in rows if (r.get("perturb") or 0) > 0]
+    if not moved:
+        return []
+    cases: dict[tuple, dict[str, list[tuple[int, float]]]] = {}
+    for r in rows:
+        if r.get("success_rate") in (None, ""):
+            continue
+        key = (str(r["map"]), int(r["agents"]), str(r["scen"]))
+        cases.setdefault(key, {}).setdefault(str(r["variant"]), []).append(
+            (int(r.get("perturb") or 0), float(r["success_rate"])))
+    by = sorted({float(r["perturb_by"]) for r in moved})
+    variants = list(dict.fromkeys(str(r["variant"]) for r in rows))
+    out = ["", "### How far a case swings with its starts", "",
+           f"Each case's SR with the scen file's starts, then the mean and range over all its runs (the starts also "
+           f"moved by up to {', '.join(f'{b:g}' for b in by)} m, `--perturb`; the same moves for every variant).", "",
+           "| map | k | scen | " + " | ".join(variants) + " |", "|---|---:|---|" + "---|" * len(variants)]
+    for (m, k, scen), per in sorted(cases.items()):
+        cells = []
+        for v in variants:
+            runs = sorted(per.get(v, []))
+            if not runs:
+                cells.append("–")
+                continue
+            srs = [sr for _, sr in runs]
+            given = next((f"{sr:.2f}" for p, sr in runs if p == 0), "–")
+            cells.append(f"{given}; {sum(srs) / len(srs):.2f} ({min(srs):.2f}–{max(srs):.2f}, {len(srs)} runs)")
+        out.append(f"| {m} | {k} | {scen} | " + " | ".join(cells) + " |")
+    return out
 
 
 def _failed(row: dict) -> bool:
@@ -719,6 +777,16 @@ def _picture_note(row: dict, base: str | Path | None) -> str:
 # --------------------------------------------------------------------------------------------------------- CLI
 def _csv_of(conv: Callable[[str], Any], what: str):
     return csv_list(conv, what)
+
+
+def _whole_at_least_0(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return value
 
 
 def _whole_at_least_1(text: str) -> int:
@@ -786,6 +854,13 @@ def add_maps_parser(bench_subparsers) -> argparse.ArgumentParser:
                         "--suite: replaces the suite's scen files)")
     p.add_argument("--cell-size", type=_metres, metavar="M", help=f"metres per map cell with --maps (default "
                    f"{DEFAULT_CELL_SIZE:g}; a suite TOML sets its own)")
+    p.add_argument("--perturb", type=_whole_at_least_0, default=0, metavar="N",
+                   help="also run each case N more times with every start moved by up to --perturb-by (seeds "
+                        "1..N, the same moves for every variant): how far a case's result swings with its starts "
+                        "(default 0)")
+    p.add_argument("--perturb-by", type=_metres, default=DEFAULT_PERTURB_BY, metavar="M",
+                   help=f"with --perturb: the largest move of a start along each axis, m (default "
+                        f"{DEFAULT_PERTURB_BY:g}; at most 0.5)")
     p.add_argument("--jobs", type=_jobs, metavar="N", help="runs at a time (default: every core; 1 with --processes)")
     p.add_argument("--processes", action="store_true", help="run each case as a fleet of processes over Zenoh "
                    "(one process per robot; always recorded)")
@@ -811,13 +886,14 @@ def suite_cases(args: argparse.Namespace) -> tuple[str, list[MapCase]]:
         if getattr(args, "cell_size", None) is not None:
             raise SuiteError("--cell-size is for --maps; a suite TOML sets cell_size itself", source=args.suite)
         title, maps = load_suite(args.suite, only=args.only)
-        return title, expand_suite(maps, agents=args.agents, variants=args.variants, scens=args.scens)
+        return title, expand_suite(maps, agents=args.agents, variants=args.variants, scens=args.scens,
+                                   perturb=args.perturb, perturb_by=args.perturb_by)
     folder = Path(args.maps) if args.maps else packaged_maps()
     maps = suite_from_folder(folder, scens=args.scens or DEFAULT_SCENS, only=args.only,
                              agents=args.agents or DEFAULT_AGENTS, variants=args.variants or DEFAULT_VARIANTS,
                              cell_size=args.cell_size or DEFAULT_CELL_SIZE)
     title = "MovingAI benchmark suite" if not args.maps else f"MovingAI benchmark suite: {folder.name}"
-    return title, expand_suite(maps)
+    return title, expand_suite(maps, perturb=args.perturb, perturb_by=args.perturb_by)
 
 
 def _selected(rows: list[dict], args: argparse.Namespace) -> list[dict]:

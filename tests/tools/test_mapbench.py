@@ -76,6 +76,33 @@ def test_a_suite_toml_and_overrides():
     assert [c.run_id for c in expand_suite(maps, agents=[3], variants=["bvc"])] == ["mapbench_door-r1-n3-bvc"]
 
 
+def test_perturbed_cases_move_every_start_a_little_and_the_same_way_for_every_variant():
+    """--perturb N: N more runs per case, seeds 1..N, each start moved by at most perturb_by along each axis;
+    the same moves for the same seed whatever the variant or k (a paired comparison), other moves for another
+    seed, none for seed 0 (the scen file's starts)."""
+    plain = MapCase(str(DOOR_MAP), str(DOOR_SCEN), 4, "full").scenario()
+    full1 = MapCase(str(DOOR_MAP), str(DOOR_SCEN), 4, "full", perturb=1).scenario()
+    bvc1 = MapCase(str(DOOR_MAP), str(DOOR_SCEN), 4, "bvc", perturb=1).scenario()
+    full2 = MapCase(str(DOOR_MAP), str(DOOR_SCEN), 4, "full", perturb=2).scenario()
+    wide = MapCase(str(DOOR_MAP), str(DOOR_SCEN), 4, "full", perturb=1, perturb_by=0.2).scenario()
+    moves = [[(b.start[0] - a.start[0], b.start[1] - a.start[1]) for a, b in zip(plain.agents, sc.agents)]
+             for sc in (full1, bvc1, full2, wide)]
+    assert moves[0] == moves[1] and moves[0] != moves[2]
+    assert all(0 < max(abs(dx), abs(dy)) <= 0.01 for dx, dy in moves[0] + moves[2])
+    assert max(max(abs(dx), abs(dy)) for dx, dy in moves[3]) > 0.01
+    assert [a.goal for a in full1.agents] == [a.goal for a in plain.agents]
+    assert [a.start[2] for a in full1.agents] == [a.start[2] for a in plain.agents]
+    name, maps = load_suite(SUITE)
+    ids = [c.run_id for c in expand_suite(maps, perturb=2)]
+    assert ids == [f"mapbench_door-r1-n2-{v}{p}" for v in ("full", "independent") for p in ("", "-p1", "-p2")]
+    assert [c.run_id for c in expand_suite(maps, variants=["bvc"], perturb=1, perturb_by=0.05)] == \
+        ["mapbench_door-r1-n2-bvc", "mapbench_door-r1-n2-bvc-p1x0.05"]
+    with pytest.raises(SuiteError, match="--perturb must be a whole number >= 0"):
+        expand_suite(maps, perturb=-1)
+    with pytest.raises(SuiteError, match=r"--perturb-by must be a distance in \(0, 0.5\] m"):
+        expand_suite(maps, perturb=1, perturb_by=0.6)
+
+
 SUITE_MAP = f'[[maps]]\nmap = "{DOOR_MAP}"\n'
 
 
@@ -136,6 +163,11 @@ def test_options_are_checked_and_documented(capsys):
         parser.parse_args(["maps", "--agents", "10,0"])
     with pytest.raises(SystemExit):
         parser.parse_args(["maps", "--maps", "a", "--suite", "b.toml"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["maps", "--perturb", "-1"])
+    assert "expected a whole number >= 0, got '-1'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser.parse_args(["maps", "--perturb", "2", "--perturb-by", "0"])
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices["maps"]
     for action in sub._actions:
         assert action.help, action.dest
@@ -188,6 +220,28 @@ def test_one_row_per_run(unrecorded):
     # no avoidance: the robots meet head-on in the door
     crossing = rows["mapbench_door-r1-n2-independent"]
     assert crossing["success_rate"] < 1 and crossing["robot_contact"] > 0
+
+
+def test_a_perturbed_run_is_a_row_of_its_own(tmp_path):
+    """--perturb 1: each case twice, the second with its starts moved, in rows that say so; the summary counts
+    both runs of the case."""
+    out = tmp_path / "p.csv"
+    rc, text = bench("--maps", DATA, "--only", "mapbench_door", "--agents", "2", "--variants", "full",
+                     "--scens", "1", "--perturb", "1", "--no-mcap", "--jobs", "1", "--quiet", "--json", "-o", out)
+    assert rc == 0 and json.loads(text.splitlines()[-1])["made"] == 2
+    rows = {r["run_id"]: r for r in read_rows(out)}
+    assert sorted(rows) == ["mapbench_door-r1-n2-full", "mapbench_door-r1-n2-full-p1"]
+    assert (rows["mapbench_door-r1-n2-full"]["perturb"], rows["mapbench_door-r1-n2-full"]["perturb_by"]) == (0, 0)
+    assert (rows["mapbench_door-r1-n2-full-p1"]["perturb"], rows["mapbench_door-r1-n2-full-p1"]["perturb_by"]) == \
+        (1, 0.01)
+    md = mapbench.markdown_summary(list(rows.values()))
+    assert _table(md)[0][3] == "2"  # runs of map x k x variant
+    srs = [r["success_rate"] for r in rows.values()]
+    given = rows["mapbench_door-r1-n2-full"]["success_rate"]
+    spread = md.split("### How far a case swings with its starts")[1]
+    assert f"| mapbench_door | 2 | r1 | {given:.2f}; {sum(srs) / 2:.2f} ({min(srs):.2f}–{max(srs):.2f}, 2 runs) |" \
+        in spread
+    assert "How far a case swings" not in mapbench.markdown_summary([rows["mapbench_door-r1-n2-full"]])
 
 
 def test_resuming_runs_nothing(unrecorded):
