@@ -31,6 +31,11 @@ def clamp(x: float, lo: float, hi: float) -> float:
 
 _OMEGA_EPS = 1e-9  # rad/s: below this the arc formulas divide by ~0; use the straight-line limit
 _TANGENT_MAX_TURN = 1.0  # rad per tick: up to here the tangent triangle bounds the arc (see _arc_probe_points)
+_RUN_SPACING = 0.03  # m: the largest gap between the points a braking run's clearance is checked at (see _worst)
+
+# Distance to the static obstacles at points, elementwise on floats or arrays; a lower bound of the true distance
+# and 1-Lipschitz (the controller relies on both: see _worst)
+Clearance = Callable[[float, float], float]
 
 
 @dataclass(frozen=True)
@@ -77,9 +82,10 @@ def arc_displacement(theta: float, v: float, omega: float, dt: float) -> np.ndar
 # ============================================================================================ tracking
 def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequence[float], cell: HalfPlanes | None,
           limits: UnicycleLimits, dt: float, params: ControllerParams = ControllerParams(),
-          clearance: Callable[[float, float], float] | None = None) -> tuple[float, float]:
+          clearance: Clearance | None = None) -> tuple[float, float]:
     """A (v, ω) command towards ``target`` within the drive's limits, that can stop inside ``cell`` and keeps
-    ``clearance(x, y) >= limits.radius`` at the end of the tick and along the braking run after it."""
+    ``clearance(x, y) >= limits.radius`` along the tick and the braking run after it (``clearance``: see
+    :data:`Clearance`)."""
     if dt <= 0:
         raise ValueError(f"dt must be positive, got {dt}")
     x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
@@ -133,22 +139,15 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
                 if options:
                     w = min(options, key=lambda om: abs(om - w))
 
-    # ---- (3) static obstacles: the end of the tick and the braking run after it keep clearance >= radius
+    # ---- (3) static obstacles: the tick's arc and the braking run after it keep clearance >= radius
     if clearance is not None and (v > v_floor or v_floor > 0.0):
-        need = min(limits.radius, float(clearance(x, y)))
+        here = float(clearance(x, y))
+        need = min(limits.radius, here)
         if v > v_floor:
-            v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits, need)
-        if v <= v_floor and v_floor > 0.0 and not _clear(clearance, p, th, w, dt, v_floor, limits, need):
-            # Braking as hard as the drive allows with this tick's turn still runs into the wall (the turn wanted
-            # changed since the last tick kept a braking run clear): turn as the last tick did (its curvature,
-            # the run it was checked for) or as far as the drive allows, if that keeps the run clear (and this
-            # tick's arc inside the cell)
-            kept = clamp(omega_now * v_floor / v_now, w_lo, w_hi) if v_now > 1e-9 else w
-            options = [om for om in (kept, w_lo, w_hi, clamp(0.0, w_lo, w_hi))
-                       if _clear(clearance, p, th, om, dt, v_floor, limits, need) and
-                       (safe is None or _arc_speed_bound(safe, th, om, dt, v_floor) >= v_floor)]
-            if options:
-                w = min(options, key=lambda om: abs(om - w))
+            v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits, need, here)
+        if v <= v_floor and v_floor > 0.0 and not _clear(clearance, p, th, w, dt, v_floor, limits, need, here):
+            w = _braking_turn(clearance, p, th, w, omega_now, v_now, v_floor, w_lo, w_hi, dt, limits, need, here,
+                              safe)
     return float(v), float(w)
 
 
@@ -201,33 +200,59 @@ def _arc_speed_bound(cell: StepsFrom, th: float, omega: float, dt: float, v_cap:
     return min(_linear_speed_bound(cell, d, v_cap) for d in _arc_probe_points(th, omega, dt))
 
 
-def _clear(clearance: Callable[[float, float], float], p: np.ndarray, th: float, omega: float, dt: float,
-           speed: float, limits: UnicycleLimits, need: float) -> bool:
-    """The end of the tick at (speed, ω) and the braking run after it (length speed²/(2 a_max), keeping the
-    tick's curvature, checked at its middle and end) keep clearance >= ``need``."""
-    th1 = th + omega * dt
-    end = p + arc_displacement(th, speed, omega, dt)
-    pts = [end]
-    if speed > 0.0:
-        run = speed * speed / (2.0 * limits.a_max)
-        kappa = omega / speed
-        pts += [end + arc_displacement(th1, 1.0, kappa, 0.5 * run), end + arc_displacement(th1, 1.0, kappa, run)]
-    return all(float(clearance(float(q[0]), float(q[1]))) >= need for q in pts)
+def _run_length(speed: float, dt: float, limits: UnicycleLimits) -> float:
+    """The length of the tick at ``speed`` and of the hardest braking run after it."""
+    return speed * dt + speed * speed / (2.0 * limits.a_max)
 
 
-def _clearance_speed(clearance: Callable[[float, float], float], p: np.ndarray, th: float, omega: float, dt: float,
-                     v: float, v_floor: float, limits: UnicycleLimits, need: float) -> float:
-    """The largest speed in [v_floor, v] (by bisection) whose tick end and braking run keep clearance >= ``need``
+def _worst(clearance: Clearance, p: np.ndarray, th: float, omega: float, dt: float, speed: float,
+           limits: UnicycleLimits, need: float, here: float) -> float:
+    """A lower bound of the clearance along the tick at (speed, ω) and the braking run after it, exact to within
+    the sampling's error where it is below ``need + L`` (``here``: the clearance at ``p``).
+
+    Tick and run are one arc: the run keeps the tick's curvature κ = ω/speed for speed²/(2 a_max) more, so the
+    path is an arc of length L = speed·dt + speed²/(2 a_max) from p. Clearance is 1-Lipschitz, so ``here - L``
+    bounds it when that is at least ``need`` (one lookup: the usual case away from walls). Otherwise the arc is
+    checked at points at most ``_RUN_SPACING`` apart, all in one call. Between two of them a wall's corner can
+    come closer than both by at most spacing² / (8 · need), 0.4 mm for a 0.3 m radius, which the corner margin
+    (``AgentConfig.corner_margin``) covers. Three points (the tick's end, the run's middle and end), as before,
+    let a corner slip 10 mm between them; a robot braking past a door's corner grazed it that way.
+    """
+    length = _run_length(speed, dt, limits)
+    if here - length >= need or length <= 0.0:
+        return here - length if length > 0.0 else here
+    n = max(1, math.ceil(length / _RUN_SPACING))
+    s = np.arange(1, n + 1) * (length / n)
+    kappa = omega / speed
+    if abs(kappa) * length < 1e-9:
+        xs, ys = p[0] + s * math.cos(th), p[1] + s * math.sin(th)
+    else:
+        a = th + kappa * s
+        xs = p[0] + (np.sin(a) - math.sin(th)) / kappa
+        ys = p[1] - (np.cos(a) - math.cos(th)) / kappa
+    return float(np.min(clearance(xs, ys)))
+
+
+def _clear(clearance: Clearance, p: np.ndarray, th: float, omega: float, dt: float, speed: float,
+           limits: UnicycleLimits, need: float, here: float) -> bool:
+    """The tick at (speed, ω) and the braking run after it (keeping the tick's curvature) keep clearance >=
+    ``need`` (see :func:`_worst`)."""
+    return _worst(clearance, p, th, omega, dt, speed, limits, need, here) >= need
+
+
+def _clearance_speed(clearance: Clearance, p: np.ndarray, th: float, omega: float, dt: float, v: float,
+                     v_floor: float, limits: UnicycleLimits, need: float, here: float) -> float:
+    """The largest speed in [v_floor, v] (by bisection) whose tick and braking run keep clearance >= ``need``
     (the radius, or the clearance now when it is less).
 
-    The braking run is checked as well as the end of the tick: with the end alone a robot driving at a wall at
-    full speed stops 4 cm inside it. Keeping the curvature follows a path around a corner instead of braking for
-    the wall beyond it. A robot already closer than its radius (the clearance raster's error, or a contact) may
-    still move as long as it does not get closer, so it can always drive out.
+    The braking run is checked as well as the tick: with the tick alone a robot driving at a wall at full speed
+    stops 4 cm inside it. Keeping the curvature follows a path around a corner instead of braking for the wall
+    beyond it. A robot already closer than its radius (the clearance raster's error, or a contact) may still move
+    as long as it does not get closer, so it can always drive out.
     """
 
     def ok(speed: float) -> bool:
-        return _clear(clearance, p, th, omega, dt, speed, limits, need)
+        return _clear(clearance, p, th, omega, dt, speed, limits, need, here)
 
     if ok(v):
         return v
@@ -241,3 +266,26 @@ def _clearance_speed(clearance: Callable[[float, float], float], p: np.ndarray, 
         else:
             hi = mid
     return lo
+
+
+def _braking_turn(clearance: Clearance, p: np.ndarray, th: float, w: float, omega_now: float, v_now: float,
+                  v_floor: float, w_lo: float, w_hi: float, dt: float, limits: UnicycleLimits, need: float,
+                  here: float, safe: StepsFrom | None) -> float:
+    """The turn rate for a robot that brakes as hard as it can and whose wanted turn ``w`` still runs it into a
+    wall: of the reachable rates [w_lo, w_hi], one whose braking run keeps ``need`` (and whose tick stays in the
+    cell ``safe``), the closest to ``w``; if none does, the one that keeps the most clearance.
+
+    The last tick's curvature comes first: its run from here is the tail of the run checked last tick
+    (v_floor·dt + v_floor²/(2a) <= v_now²/(2a)), so it is clear whenever that one was and the drive can hold
+    the curvature (|κ|·a_max·dt <= α_max·dt). The other candidates (nine rates across the reachable range, and
+    going straight) are there for when the cell moved across it or it cannot be held; with four candidates, as
+    before, a robot squeezed between its cell and a door's corner found none and kept turning into the corner.
+    """
+    kept = clamp(omega_now * v_floor / v_now, w_lo, w_hi) if v_now > 1e-9 else w
+    cands = [kept, *(w_lo + (w_hi - w_lo) * i / 8 for i in range(9)), clamp(0.0, w_lo, w_hi)]
+    in_cell = [om for om in cands if safe is None or _arc_speed_bound(safe, th, om, dt, v_floor) >= v_floor]
+    scored = [(om, _worst(clearance, p, th, om, dt, v_floor, limits, need, here)) for om in (in_cell or cands)]
+    clear = [om for om, c in scored if c >= need]
+    if clear:
+        return min(clear, key=lambda om: abs(om - w))
+    return max(scored, key=lambda oc: (oc[1], -abs(oc[0] - w)))[0]

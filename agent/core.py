@@ -654,18 +654,29 @@ class AgentCore:
         return unicycle_from_velocity(pose, st.v, st.omega, vel, lim, cfg.dt, params, self._clearance)
 
     def _clearance_fn(self):
+        """The controller's clearance (:data:`agent.control.Clearance`): on floats or arrays, the corner margin
+        off, and a lower bound of the distance to the walls."""
         grid = self.clearance
         if grid is None:
             return None
         world = self.lattice.world
-        near = self.cfg.robot_radius + self.cfg.exact_clearance_cells * grid.resolution
+        res = grid.resolution
+        near = self.cfg.robot_radius + self.cfg.exact_clearance_cells * res
         margin = self.cfg.corner_margin
 
-        def clearance(x: float, y: float) -> float:
-            # the raster answers far from obstacles; close to them, where its error of about a cell matters
-            # (a robot squeezing round a corridor's corner), the exact distance does
-            c = grid.at(x, y)
-            return (c if c > near else float(world.distance_to_obstacles(x, y))) - margin
+        def clearance(x, y):
+            # The raster answers far from obstacles, less its error of about a cell (so what it says is a lower
+            # bound, and still above the radius: it answers only beyond ``near``); close to them, where that error
+            # matters (a robot squeezing round a corridor's corner), the exact distance does.
+            if np.ndim(x) == 0:
+                c = grid.at(x, y)
+                return (c - res if c > near else float(world.distance_to_obstacles(x, y))) - margin
+            c = grid.lookup(x, y)
+            close = c <= near
+            c = c - res
+            if close.any():
+                c[close] = world.distance_to_obstacles(x[close], y[close])
+            return c - margin
         return clearance
 
 

@@ -32,12 +32,12 @@ Choices (each a field of :class:`ORCAParams`):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from voronav.agent.control import UnicycleLimits, _clearance_speed, wrap_angle
+from voronav.agent.control import Clearance, UnicycleLimits, _braking_turn, _clear, _clearance_speed, wrap_angle
 from voronav.world.errors import MissingExtraError
 
 Vertices = Sequence[tuple[float, float]]
@@ -204,7 +204,7 @@ def orca_velocity(p: Sequence[float], v: Sequence[float], radius: float, pref_ve
 
 def unicycle_from_velocity(pose: Sequence[float], v_now: float, omega_now: float, vel: Sequence[float],
                            limits: UnicycleLimits, dt: float, params: ORCAParams = ORCAParams(),
-                           clearance: Callable[[float, float], float] | None = None) -> tuple[float, float]:
+                           clearance: Clearance | None = None) -> tuple[float, float]:
     """A (v, ω) command that follows the holonomic velocity ``vel``.
 
     The robot turns towards ``vel``'s heading (ω = k_omega · heading error) and drives at
@@ -213,7 +213,8 @@ def unicycle_from_velocity(pose: Sequence[float], v_now: float, omega_now: float
     accelerations allow from the current (v_now, omega_now) this tick; a velocity slower than ``stop_speed``
     brakes to a stop without turning. With ``clearance`` (distance to the static obstacles) the speed is
     lowered, as in :func:`agent.control.track`, until the tick's arc and the braking run after it keep
-    ``limits.radius``.
+    ``limits.radius``; a robot braking as hard as it can whose turn still runs it into a wall turns as
+    ``track``'s does.
     """
     if dt <= 0:
         raise ValueError(f"dt must be positive, got {dt}")
@@ -229,8 +230,15 @@ def unicycle_from_velocity(pose: Sequence[float], v_now: float, omega_now: float
     v = float(np.clip(np.clip(v_des, 0.0, limits.v_max), v_now - dv, v_now + dv))
     w = float(np.clip(np.clip(w_des, -limits.omega_max, limits.omega_max), omega_now - dw, omega_now + dw))
     v_floor = min(max(0.0, v_now - dv), v_now + dv)
-    if clearance is not None and v > v_floor:
+    if clearance is not None and (v > v_floor or v_floor > 0.0):
         xy = np.array([float(pose[0]), float(pose[1])])
-        need = min(limits.radius, float(clearance(xy[0], xy[1])))
-        v = _clearance_speed(clearance, xy, th, w, dt, v, v_floor, limits, need)
+        here = float(clearance(xy[0], xy[1]))
+        need = min(limits.radius, here)
+        if v > v_floor:
+            v = _clearance_speed(clearance, xy, th, w, dt, v, v_floor, limits, need, here)
+        if v <= v_floor and v_floor > 0.0 and not _clear(clearance, xy, th, w, dt, v_floor, limits, need, here):
+            w_lo = float(np.clip(-limits.omega_max, omega_now - dw, omega_now + dw))
+            w_hi = float(np.clip(limits.omega_max, omega_now - dw, omega_now + dw))
+            w = _braking_turn(clearance, xy, th, w, omega_now, v_now, v_floor, w_lo, w_hi, dt, limits, need, here,
+                              None)
     return float(v), float(w)

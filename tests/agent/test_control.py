@@ -9,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell, furthest_inside_along_path
-from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, clamp, track, wrap_angle
+from voronav.agent.control import ControllerParams, UnicycleLimits, _worst, arc_displacement, clamp, track, wrap_angle
 from voronav.agent.planner import Path
 from voronav.world.scenario import RobotSpec
 
@@ -120,7 +120,7 @@ def test_controller_never_exceeds_its_limits(x, y, th, tx, ty, v_now, w_now, use
     if cell is not None and rng.random() < 0.3:  # robots outside their cell (lag) must stay within limits too
         cell = HalfPlanes(cell.normals, cell.offsets - 1.0, cell.origin)
     wall = rng.uniform(-6, 6)
-    clearance = (lambda qx, qy: abs(qx - wall)) if use_clear else None
+    clearance = (lambda qx, qy: np.abs(qx - wall)) if use_clear else None
     v, w = track((x, y, th), v_now, w_now, (tx, ty), cell, LIM, DT, PARAMS, clearance)
     assert 0.0 <= v <= LIM.v_max
     assert abs(w) <= LIM.omega_max
@@ -181,7 +181,7 @@ def test_approach_at_full_speed_stops_inside_the_cell():
 
 def test_clearance_slows_the_robot_before_a_wall():
     wall = 1.0
-    clearance = lambda qx, qy: max(0.0, wall - qx)  # noqa: E731
+    clearance = lambda qx, qy: np.maximum(0.0, wall - qx)  # noqa: E731
     pose, v, w = np.array([0.0, 0.0, 0.0]), 0.0, 0.0
     for _ in range(60):
         v, w = track(pose, v, w, (5.0, 0.0), None, LIM, DT, PARAMS, clearance)
@@ -276,7 +276,7 @@ def test_braking_into_a_turn_towards_a_wall_never_touches_it():
     lim = UnicycleLimits(1.0, 2.0, 1.0, 4.0, 0.3)
 
     def wall(x, y):  # the half-plane y >= -1 is free
-        return float(y) + 1.0
+        return np.asarray(y, float) + 1.0
 
     rng = np.random.default_rng(0)
     worst, runs = math.inf, 0
@@ -306,3 +306,76 @@ def test_clamp_gives_np_clips_bits(x, lo, hi):
     changed no run."""
     want, got = float(np.clip(x, lo, hi)), clamp(x, lo, hi)
     assert (math.isnan(want) and math.isnan(got)) or np.float64(want).tobytes() == np.float64(got).tobytes()
+
+
+def _box_clearance(x0, y0, x1, y1):
+    """The exact distance to the box [x0, x1] × [y0, y1] (elementwise, as the controller asks it)."""
+    def clearance(x, y):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        dx = np.maximum(np.maximum(x0 - x, x - x1), 0.0)
+        dy = np.maximum(np.maximum(y0 - y, y - y1), 0.0)
+        return np.hypot(dx, dy)
+    return clearance
+
+
+def _closest_on_tick(clearance, pose, v, w, n=41):
+    return float(np.min(clearance(*_arc_points(pose, v, w, n).T)))
+
+
+def test_braking_past_a_corner_never_touches_it():
+    """A robot cutting round a wall's corner (a door's jamb, room-32-32-4: a robot braking as hard as it could
+    grazed one by < 1 mm; its three-point check let the corner slip between two points, and its four candidate
+    turns were all outside its cell). Its target lies beyond the corner, so the straight line to it clips the
+    corner. From every start whose braking run (keeping its curvature) is clear, every point of every tick's arc
+    keeps the radius, to within the check's sampling error (spacing² / (8 · radius) < 1 mm)."""
+    lim = UnicycleLimits(1.0, 2.0, 1.0, 4.0, 0.3)
+    corner = _box_clearance(0.0, -3.0, 3.0, 0.0)  # a block below y = 0, right of x = 0: its corner at the origin
+    rng = np.random.default_rng(1)
+    worst, runs, braked = math.inf, 0, 0
+    for _ in range(300):
+        ang = rng.uniform(0.0, math.pi / 2)  # start above the block, heading down-left into the gap beside it
+        pose = np.array([*(rng.uniform(0.45, 1.2) * np.array([math.cos(ang), math.sin(ang)])),
+                         rng.uniform(-2.6, -1.6)])
+        v, w = rng.uniform(0.4, 1.0), rng.uniform(-1.5, 1.5)
+        if _worst(corner, pose[:2], pose[2], w, 0.1, v, lim, lim.radius, float(corner(*pose[:2]))) < lim.radius:
+            continue  # it cannot stop short of the corner whatever it does
+        runs += 1
+        target = np.array([rng.uniform(-0.6, -0.3), rng.uniform(-2.5, -1.0)])  # in the gap, below the corner
+        for _ in range(40):
+            v_new, w_new = track(pose, v, w, target, None, lim, 0.1, ControllerParams(), corner)
+            braked += v_new < v - 0.099
+            worst = min(worst, _closest_on_tick(corner, pose, v_new, w_new))
+            pose, v, w = unicycle_step(pose, v_new, w_new, 0.1), v_new, w_new
+    assert runs > 100 and braked > 100  # many ran at the corner hard enough to brake as hard as they could
+    assert worst >= lim.radius - 1e-3
+
+
+def test_braking_past_a_corner_with_a_neighbour_pushing_towards_it_never_touches_it():
+    """As above, with a parked neighbour across the gap whose cell plane pushes the robot towards the corner:
+    the turns that would clear the corner may leave the cell, so the controller has to find one that does
+    both (room-32-32-4: the robot found none among four candidates and grazed the door's jamb)."""
+    lim = UnicycleLimits(1.0, 2.0, 1.0, 4.0, 0.3)
+    corner = _box_clearance(0.0, -3.0, 3.0, 0.0)
+    rng = np.random.default_rng(2)
+    worst, runs, braked = math.inf, 0, 0
+    for _ in range(300):
+        ang = rng.uniform(0.0, math.pi / 2)
+        pose = np.array([*(rng.uniform(0.45, 1.2) * np.array([math.cos(ang), math.sin(ang)])),
+                         rng.uniform(-2.6, -1.6)])
+        v, w = rng.uniform(0.4, 1.0), rng.uniform(-1.5, 1.5)
+        other = np.array([rng.uniform(-1.6, -0.7), rng.uniform(-0.6, 0.9)])
+        cell = buffered_voronoi_cell(pose[:2], lim.radius, other[None], [lim.radius])
+        stop = pose[:2] + (v * 0.1 + v * v / 2) * np.array([math.cos(pose[2]), math.sin(pose[2])])
+        if (_worst(corner, pose[:2], pose[2], w, 0.1, v, lim, lim.radius, float(corner(*pose[:2]))) < lim.radius
+                or cell.slack(pose[:2]) < PARAMS.stop_margin or cell.slack(stop) < PARAMS.stop_margin):
+            continue  # it cannot stop short of the corner, or inside its cell, whatever it does
+        runs += 1
+        target = np.array([rng.uniform(-0.6, -0.3), rng.uniform(-2.5, -1.0)])
+        for _ in range(40):
+            cell = buffered_voronoi_cell(pose[:2], lim.radius, other[None], [lim.radius])
+            v_new, w_new = track(pose, v, w, target, cell, lim, 0.1, PARAMS, corner)
+            braked += v_new < v - 0.099
+            worst = min(worst, _closest_on_tick(corner, pose, v_new, w_new))
+            pose, v, w = unicycle_step(pose, v_new, w_new, 0.1), v_new, w_new
+    assert runs > 50 and braked > 50
+    assert worst >= lim.radius - 1e-3
