@@ -140,15 +140,27 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
                     w = min(options, key=lambda om: abs(om - w))
 
     # ---- (3) static obstacles: the tick's arc and the braking run after it keep clearance >= radius
-    if clearance is not None and (v > v_floor or v_floor > 0.0):
-        here = float(clearance(x, y))
-        need = min(limits.radius, here)
-        if v > v_floor:
-            v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits, need, here)
-        if v <= v_floor and v_floor > 0.0 and not _clear(clearance, p, th, w, dt, v_floor, limits, need, here):
-            w = _braking_turn(clearance, p, th, w, omega_now, v_now, v_floor, w_lo, w_hi, dt, limits, need, here,
-                              safe)
+    if clearance is not None:
+        v, w = keep_clear(clearance, p, th, v, w, v_now, omega_now, v_floor, w_lo, w_hi, dt, limits, safe)
     return float(v), float(w)
+
+
+def keep_clear(clearance: Clearance, p: np.ndarray, th: float, v: float, w: float, v_now: float, omega_now: float,
+               v_floor: float, w_lo: float, w_hi: float, dt: float, limits: UnicycleLimits,
+               safe: StepsFrom | None = None) -> tuple[float, float]:
+    """(v, ω) made safe against the static obstacles, for every controller (``track``, ORCA's conversion): the
+    largest speed up to ``v`` whose tick and braking run keep clearance >= the radius (or the clearance now, when
+    it is less); and a robot braking as hard as it can (``v_floor``) whose turn still runs it into a wall turns
+    as :func:`_braking_turn` chooses (its tick kept inside ``safe``, the cell, when given)."""
+    if not (v > v_floor or v_floor > 0.0):
+        return v, w
+    here = float(clearance(float(p[0]), float(p[1])))
+    need = min(limits.radius, here)
+    if v > v_floor:
+        v = _clearance_speed(clearance, p, th, w, dt, v, v_floor, limits, need, here)
+    if v <= v_floor and v_floor > 0.0 and not _clear(clearance, p, th, w, dt, v_floor, limits, need, here):
+        w = _braking_turn(clearance, p, th, w, omega_now, v_now, v_floor, w_lo, w_hi, dt, limits, need, here, safe)
+    return v, w
 
 
 def _relaxed_cell(cell: HalfPlanes, p: np.ndarray, margin: float) -> HalfPlanes:
@@ -200,11 +212,6 @@ def _arc_speed_bound(cell: StepsFrom, th: float, omega: float, dt: float, v_cap:
     return min(_linear_speed_bound(cell, d, v_cap) for d in _arc_probe_points(th, omega, dt))
 
 
-def _run_length(speed: float, dt: float, limits: UnicycleLimits) -> float:
-    """The length of the tick at ``speed`` and of the hardest braking run after it."""
-    return speed * dt + speed * speed / (2.0 * limits.a_max)
-
-
 def _worst(clearance: Clearance, p: np.ndarray, th: float, omega: float, dt: float, speed: float,
            limits: UnicycleLimits, need: float, here: float) -> float:
     """A lower bound of the clearance along the tick at (speed, ω) and the braking run after it, exact to within
@@ -218,9 +225,11 @@ def _worst(clearance: Clearance, p: np.ndarray, th: float, omega: float, dt: flo
     (``AgentConfig.corner_margin``) covers. Three points (the tick's end, the run's middle and end), as before,
     let a corner slip 10 mm between them; a robot braking past a door's corner grazed it that way.
     """
-    length = _run_length(speed, dt, limits)
-    if here - length >= need or length <= 0.0:
-        return here - length if length > 0.0 else here
+    length = speed * dt + speed * speed / (2.0 * limits.a_max)
+    if length <= 0.0:
+        return here
+    if here - length >= need:
+        return here - length
     n = max(1, math.ceil(length / _RUN_SPACING))
     s = np.arange(1, n + 1) * (length / n)
     kappa = omega / speed
@@ -282,7 +291,8 @@ def _braking_turn(clearance: Clearance, p: np.ndarray, th: float, w: float, omeg
     before, a robot squeezed between its cell and a door's corner found none and kept turning into the corner.
     """
     kept = clamp(omega_now * v_floor / v_now, w_lo, w_hi) if v_now > 1e-9 else w
-    cands = [kept, *(w_lo + (w_hi - w_lo) * i / 8 for i in range(9)), clamp(0.0, w_lo, w_hi)]
+    # each rate once (kept, straight and the range's ends often coincide), in this order: ties go to the first
+    cands = list(dict.fromkeys([kept, *(w_lo + (w_hi - w_lo) * i / 8 for i in range(9)), clamp(0.0, w_lo, w_hi)]))
     in_cell = [om for om in cands if safe is None or _arc_speed_bound(safe, th, om, dt, v_floor) >= v_floor]
     scored = [(om, _worst(clearance, p, th, om, dt, v_floor, limits, need, here)) for om in (in_cell or cands)]
     clear = [om for om, c in scored if c >= need]

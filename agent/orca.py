@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from voronav.agent.control import Clearance, UnicycleLimits, _braking_turn, _clear, _clearance_speed, wrap_angle
+from voronav.agent.control import Clearance, UnicycleLimits, clamp, keep_clear, wrap_angle
 from voronav.world.errors import MissingExtraError
 
 Vertices = Sequence[tuple[float, float]]
@@ -230,15 +230,8 @@ def unicycle_from_velocity(pose: Sequence[float], v_now: float, omega_now: float
     v = float(np.clip(np.clip(v_des, 0.0, limits.v_max), v_now - dv, v_now + dv))
     w = float(np.clip(np.clip(w_des, -limits.omega_max, limits.omega_max), omega_now - dw, omega_now + dw))
     v_floor = min(max(0.0, v_now - dv), v_now + dv)
-    if clearance is not None and (v > v_floor or v_floor > 0.0):
-        xy = np.array([float(pose[0]), float(pose[1])])
-        here = float(clearance(xy[0], xy[1]))
-        need = min(limits.radius, here)
-        if v > v_floor:
-            v = _clearance_speed(clearance, xy, th, w, dt, v, v_floor, limits, need, here)
-        if v <= v_floor and v_floor > 0.0 and not _clear(clearance, xy, th, w, dt, v_floor, limits, need, here):
-            w_lo = float(np.clip(-limits.omega_max, omega_now - dw, omega_now + dw))
-            w_hi = float(np.clip(limits.omega_max, omega_now - dw, omega_now + dw))
-            w = _braking_turn(clearance, xy, th, w, omega_now, v_now, v_floor, w_lo, w_hi, dt, limits, need, here,
-                              None)
+    if clearance is not None:
+        v, w = keep_clear(clearance, np.array([float(pose[0]), float(pose[1])]), th, v, w, v_now, omega_now, v_floor,
+                          clamp(-limits.omega_max, omega_now - dw, omega_now + dw),
+                          clamp(limits.omega_max, omega_now - dw, omega_now + dw), dt, limits)
     return float(v), float(w)
