@@ -34,6 +34,20 @@ from voronav.agent.lattice import Lattice
 from voronav.agent.primitives import NUM_HEADINGS
 from voronav.world.errors import PlanningError
 
+try:  # the repair's loops, compiled when the package is installed (setup.py); the numpy code below gives the same
+    from voronav.agent import _repair as _compiled
+except ImportError:  # a source tree on PYTHONPATH that was never built
+    _compiled = None
+COMPILED_REPAIR = _compiled is not None
+
+
+def _compiled_for(lat: Lattice):
+    """The compiled loops if they are built and take this lattice's arrays (int32 indices, float64 costs)."""
+    if _compiled is None or lat.fwd_indptr.dtype != np.int32 or lat.rev_indptr.dtype != np.int32 or \
+            lat.fwd_indices.dtype != np.int32 or lat.rev_indices.dtype != np.int32 or lat.rev_cost.dtype != np.float64:
+        return None
+    return _compiled
+
 NO_NEXT = -9999  # the next state of a goal state and of an unreachable one
 _NO_HOP = 255  # ... as a hop
 
@@ -79,8 +93,14 @@ class CostToGo:
 def encode_hops(fwd_indptr: np.ndarray, fwd_indices: np.ndarray, states: np.ndarray, nxt: np.ndarray) -> np.ndarray:
     """The hop (edge index among each state's forward edges) that takes each of ``states`` to its ``nxt`` state;
     255 where ``nxt`` is negative (no next state). ValueError if some next state is not a successor."""
-    states = np.asarray(states, np.int64)
-    nxt = np.asarray(nxt, np.int64)
+    states = np.ascontiguousarray(states, np.int64)
+    nxt = np.ascontiguousarray(nxt, np.int64)
+    if _compiled is not None and fwd_indptr.dtype == np.int32 and fwd_indices.dtype == np.int32 and \
+            fwd_indptr.flags.c_contiguous and fwd_indices.flags.c_contiguous:
+        hop, bad = _compiled.encode_hops(fwd_indptr, fwd_indices, states, nxt)
+        if bad >= 0:
+            raise ValueError(f"state {bad}'s next state is not one of its successors")
+        return hop
     hop = np.full(states.size, _NO_HOP, np.uint8)
     want = np.flatnonzero(nxt >= 0)
     if want.size == 0:
@@ -252,13 +272,33 @@ class Planner:
             cost[base.goal_states] = 0.0  # a blocked goal state is still a source, as in a fresh search
             redo = affected[~mask[affected]]
             if redo.size:
-                got, nxt = self._search(redo, cost, np.isfinite(cost) & ~mask)
+                got, nxt = self._search(redo, cost, mask)
                 hop[got] = encode_hops(lat.fwd_indptr, lat.fwd_indices, got, nxt)
         return CostToGo(base.goal, base.goal_states, cost, hop, lat.fwd_indptr, lat.fwd_indices, blocked_key)
 
-    def _search(self, redo: np.ndarray, cost: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Dijkstra over the states ``redo`` (cost inf in ``cost`` now), seeded from the ``known`` states they have
-        edges to; writes their costs into ``cost`` and gives (the states reached, their next states)."""
+    def _search(self, redo: np.ndarray, cost: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Dijkstra over the states ``redo`` (cost inf in ``cost`` now), seeded from the known states (finite cost,
+        not in ``mask``) they have edges to; writes their costs into ``cost`` and gives (the states reached, their
+        next states)."""
+        lat = self.lattice
+        fast = _compiled_for(lat)
+        if fast is not None:
+            data, cols, indptr, nodes = fast.search_graph(
+                lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
+                np.ascontiguousarray(redo, np.int64), cost, mask.view(np.uint8), self._OFFSET)
+        else:
+            data, cols, indptr, nodes = self._search_graph_numpy(redo, cost, np.isfinite(cost) & ~mask)
+        m = nodes.size
+        graph = csr_matrix((data, cols, indptr), shape=(m + 1, m + 1))
+        dist, pred = dijkstra(graph, directed=True, indices=m, return_predecessors=True)
+        got = np.isfinite(dist[:redo.size])
+        cost[redo[got]] = (dist[:redo.size][got] - self._OFFSET).astype(np.float32)
+        return redo[got], nodes[pred[:redo.size][got]].astype(np.int32)
+
+    def _search_graph_numpy(self, redo: np.ndarray, cost: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The search's graph (agent/_repair.pyx's ``search_graph``, in numpy): (data, columns, row pointers,
+        nodes). Nodes: the redone states, then the ``known`` states they have an edge to; row m is a virtual
+        source with an edge to each of those at its cost (+ an offset, so that no edge weighs 0)."""
         lat = self.lattice
         n = lat.n_states
         fwd_ptr = np.asarray(lat.fwd_indptr)
@@ -278,15 +318,9 @@ class Planner:
         indptr = np.zeros(m + 2, np.int64)
         np.cumsum(counts, out=indptr[1:m + 1])
         indptr[m + 1] = indptr[m] + border.size
-        # row m: a virtual source with an edge to each border state at that state's cost (+ an offset, never 0)
-        graph = csr_matrix((np.concatenate([np.asarray(lat.rev_cost)[edges[keep]],
-                                            cost[border].astype(np.float64) + self._OFFSET]),
-                            np.concatenate([src[keep], np.arange(redo.size, m, dtype=np.int32)]),
-                            indptr), shape=(m + 1, m + 1))
-        dist, pred = dijkstra(graph, directed=True, indices=m, return_predecessors=True)
-        got = np.isfinite(dist[:redo.size])
-        cost[redo[got]] = (dist[:redo.size][got] - self._OFFSET).astype(np.float32)
-        return redo[got], nodes[pred[:redo.size][got]].astype(np.int32)
+        data = np.concatenate([np.asarray(lat.rev_cost)[edges[keep]], cost[border].astype(np.float64) + self._OFFSET])
+        cols = np.concatenate([src[keep], np.arange(redo.size, m, dtype=np.int32)])
+        return data, cols, indptr, nodes
 
     def _subtrees(self, base: CostToGo, seeds: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The states whose descent in ``base`` reaches a seed (the seeds' subtrees of its Dijkstra tree), in
@@ -294,6 +328,15 @@ class Planner:
         ``s`` is a lattice predecessor whose next state is ``s``: found along the lattice's reverse edges (whose
         rows are ascending), so no tree is built and the walk costs the subtrees' edges only. A seed met again
         below another seed is not walked twice (``mask`` marks every seed)."""
+        lat = self.lattice
+        fast = _compiled_for(lat)
+        if fast is not None:
+            return fast.subtrees(lat.rev_indptr, lat.rev_indices, lat.fwd_indptr, lat.fwd_indices, base.hop,
+                                      mask.view(np.uint8), np.ascontiguousarray(seeds, np.int64))
+        return self._subtrees_numpy(base, seeds, mask)
+
+    def _subtrees_numpy(self, base: CostToGo, seeds: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """:meth:`_subtrees` level by level in numpy (agent/_repair.pyx's ``subtrees`` is the same walk)."""
         lat = self.lattice
         rev_ptr, rev_idx = np.asarray(lat.rev_indptr), np.asarray(lat.rev_indices)
         fwd_ptr, fwd_idx = np.asarray(lat.fwd_indptr), np.asarray(lat.fwd_indices)

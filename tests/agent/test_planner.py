@@ -234,3 +234,59 @@ def test_the_sequences_from_many_starts_are_each_starts_own(env1_lattice):
     unreachable = np.flatnonzero(~np.isfinite(ctg.cost))[:1]
     with pytest.raises(PlanningError, match="unreachable"):
         planner.state_sequences(np.concatenate([starts[:3], unreachable]), ctg, 14)
+
+
+def test_the_repairs_compiled_loops_are_built():
+    """An installed voronav runs the repair's loops compiled (agent/_repair.pyx, built by `pip install`); only a
+    source tree that was never built falls back to the numpy code."""
+    from voronav.agent import planner as planner_module
+
+    assert planner_module.COMPILED_REPAIR, "voronav.agent._repair is not built: run `pip install -e .`"
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_compiled_repair_is_the_numpy_repair_to_the_last_bit(env1_lattice, seed, monkeypatch):
+    """Each compiled loop gives exactly the numpy code's arrays (the subtree walk's order, the search's graph,
+    the hops), so a repaired field, and every run, is the same whichever code made it."""
+    from shapely.geometry import Point
+
+    from voronav.agent import planner as planner_module
+    from voronav.agent.planner import encode_hops
+
+    rng = np.random.default_rng(seed)
+    planner = Planner(env1_lattice, cache_size=1)
+    lat = env1_lattice
+    free = np.flatnonzero(lat.valid)
+    goal = tuple(lat.state_pose(rng.choice(free))[:2])
+    corridors = detect_corridors(builtin_map("env1"), R)
+    cases = [tuple(Point(*xy).buffer(rng.uniform(0.2, 0.9)) for xy in lat.state_pose(rng.choice(free, 3))[:, :2]),
+             (corridors[seed % len(corridors)].polygon,)]
+    base = planner.cost_to_go(goal)
+    for geoms in cases:
+        mask = planner.blocked_states(geoms)
+        seeds = np.flatnonzero(mask & np.isfinite(base.cost))
+        fast = planner.repair(base, mask)
+        walk = planner._subtrees(base, seeds, mask)
+        cost = base.cost.copy()
+        cost[walk] = np.inf
+        redo = walk[~mask[walk]]
+        graph = planner_module._compiled.search_graph(lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr,
+                                                      lat.fwd_indices, redo, cost, mask.view(np.uint8),
+                                                      planner._OFFSET)
+        with monkeypatch.context() as m:
+            m.setattr(planner_module, "_compiled", None)
+            slow = planner.repair(base, mask)
+            slow_walk = planner._subtrees(base, seeds, mask)
+            slow_hops = encode_hops(lat.fwd_indptr, lat.fwd_indices, redo, base.next_state[redo])
+        slow_graph = planner._search_graph_numpy(redo, cost, np.isfinite(cost) & ~mask)
+        assert redo.size > 100 and np.array_equal(walk, slow_walk) and walk.dtype == slow_walk.dtype
+        for a, b in zip(graph, slow_graph):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+        np.testing.assert_array_equal(encode_hops(lat.fwd_indptr, lat.fwd_indices, redo, base.next_state[redo]),
+                                      slow_hops)
+        assert np.array_equal(fast.cost, slow.cost) and np.array_equal(fast.hop, slow.hop)
+        assert np.count_nonzero(fast.cost != base.cost) > 0  # the blocked states moved the field
+    # a next state that is not a successor: the same error from both
+    s = int(free[0])
+    with pytest.raises(ValueError, match=f"state {s}'s next state is not one of its successors"):
+        encode_hops(lat.fwd_indptr, lat.fwd_indices, np.array([s]), np.array([s]))

@@ -1,0 +1,127 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False, cdivision=True
+"""The field repair's loops, compiled (agent/planner.py, ``Planner.repair``).
+
+Each function gives exactly what the Python code it stands in for in agent/planner.py gives
+(``Planner._subtrees_numpy``, ``Planner._search_graph_numpy``, ``encode_hops``), and the Dijkstra that follows
+is scipy's on the same graph, so a repaired field is the same to the last bit whichever code made it (a test holds
+the two to each other; the numpy code is what runs from a source tree that was never built). What the numpy code
+pays for is the number of its steps, not their size: the subtree walk is one step per level of the Dijkstra tree,
+hundreds of levels of a few states each, and the search's graph is gathered through a dozen temporaries of the
+redone states' edges. Here each is one pass.
+"""
+
+import numpy as np
+
+cdef unsigned char NO_HOP = 255
+cdef float INF = float("inf")
+
+
+def subtrees(const int[::1] rev_ptr, const int[::1] rev_idx, const int[::1] fwd_ptr, const int[::1] fwd_idx,
+             const unsigned char[::1] hop, const unsigned char[::1] mask, const long long[::1] seeds):
+    """The seeds and every state whose next-state chain reaches one, breadth first from the seeds, each state's
+    children in the order of its reverse edges (a child: a predecessor not in ``mask`` whose hop leads here)."""
+    cdef Py_ssize_t n = hop.shape[0]
+    out = np.empty(n + seeds.shape[0], np.int64)
+    cdef long long[::1] o = out
+    cdef Py_ssize_t head = 0, tail = 0, i, e, f, p
+    cdef unsigned char h
+    for i in range(seeds.shape[0]):
+        o[tail] = seeds[i]
+        tail += 1
+    while head < tail:
+        f = o[head]
+        head += 1
+        for e in range(rev_ptr[f], rev_ptr[f + 1]):
+            p = rev_idx[e]
+            h = hop[p]
+            if h != NO_HOP and not mask[p] and fwd_idx[fwd_ptr[p] + h] == f:
+                o[tail] = p
+                tail += 1
+    return out[:tail].copy()
+
+
+def search_graph(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev_cost,
+                 const int[::1] fwd_ptr, const int[::1] fwd_idx, const long long[::1] redo,
+                 const float[::1] cost, const unsigned char[::1] mask, double offset):
+    """The graph the repair's Dijkstra runs on: (data, columns, row pointers, nodes). Nodes: the redone states,
+    then the known states (a finite cost, not in ``mask``) they have a forward edge to, ascending; row r holds
+    the reverse edges of node r whose source is a redone state (column: its place in ``redo``), in the lattice's
+    order; a last row, the virtual source, has an edge to each of those known states weighing its cost plus
+    ``offset``."""
+    cdef Py_ssize_t n = cost.shape[0], nr = redo.shape[0], i, e, s, t, r, nb = 0, m, total = 0, k = 0
+    cdef int src
+    mark_arr = np.zeros(n, np.uint8)
+    cdef unsigned char[::1] mark = mark_arr
+    local_arr = np.full(n, -1, np.int32)
+    cdef int[::1] local = local_arr
+    for i in range(nr):
+        local[redo[i]] = <int>i
+    for i in range(nr):
+        s = redo[i]
+        for e in range(fwd_ptr[s], fwd_ptr[s + 1]):
+            t = fwd_idx[e]
+            if not mark[t] and not mask[t] and cost[t] < INF:
+                mark[t] = 1
+                nb += 1
+    border_arr = np.empty(nb, np.int64)
+    cdef long long[::1] border = border_arr
+    nb = 0
+    for i in range(nr):
+        s = redo[i]
+        for e in range(fwd_ptr[s], fwd_ptr[s + 1]):
+            t = fwd_idx[e]
+            if mark[t] == 1:
+                mark[t] = 2
+                border[nb] = t
+                nb += 1
+    border_arr.sort()
+    m = nr + nb
+    nodes_arr = np.empty(m, np.int64)
+    cdef long long[::1] nodes = nodes_arr
+    for i in range(nr):
+        nodes[i] = redo[i]
+    for i in range(nb):
+        nodes[nr + i] = border[i]
+    for r in range(m):
+        total += rev_ptr[nodes[r] + 1] - rev_ptr[nodes[r]]
+    data_arr = np.empty(total + nb, np.float64)
+    cols_arr = np.empty(total + nb, np.int32)
+    indptr_arr = np.empty(m + 2, np.int64)
+    cdef double[::1] data = data_arr
+    cdef int[::1] cols = cols_arr
+    cdef long long[::1] indptr = indptr_arr
+    indptr[0] = 0
+    for r in range(m):
+        for e in range(rev_ptr[nodes[r]], rev_ptr[nodes[r] + 1]):
+            src = local[rev_idx[e]]
+            if src >= 0:
+                data[k] = rev_cost[e]
+                cols[k] = src
+                k += 1
+        indptr[r + 1] = k
+    for i in range(nb):
+        data[k] = <double>cost[border[i]] + offset
+        cols[k] = <int>(nr + i)
+        k += 1
+    indptr[m + 1] = k
+    return data_arr[:k], cols_arr[:k], indptr_arr, nodes_arr
+
+
+def encode_hops(const int[::1] fwd_ptr, const int[::1] fwd_idx, const long long[::1] states,
+                const long long[::1] nxt):
+    """The hop (first edge among each state's forward edges) to its ``nxt`` state; 255 where ``nxt`` < 0. Gives
+    (hops, -1) or (partial hops, the first state whose next state is not a successor)."""
+    cdef Py_ssize_t i, e, s
+    out = np.full(states.shape[0], NO_HOP, np.uint8)
+    cdef unsigned char[::1] hop = out
+    for i in range(states.shape[0]):
+        if nxt[i] < 0:
+            continue
+        s = states[i]
+        for e in range(fwd_ptr[s], fwd_ptr[s + 1]):
+            if fwd_idx[e] == nxt[i]:
+                hop[i] = <unsigned char>(e - fwd_ptr[s])
+                break
+        else:
+            return out, s
+    return out, -1
