@@ -39,12 +39,13 @@ import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from voronav.tools.argtypes import csv_list
+from voronav.tools.sweep import collect_runs, ignore_interrupts
 from voronav.world.errors import RunNotMadeError, ScenarioError, VoronavError
 from voronav.world.messages import Variant
 from voronav.world.provenance import PROVENANCE_COLUMNS, check_resume, describe_versions
@@ -561,7 +562,8 @@ def run_suite(cases: Sequence[MapCase], out: str | Path, *, jobs: int | None = N
     if parallel:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads
         # a process per run: its peak memory is the run's (and nothing one run leaves behind slows the next)
-        pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx, max_tasks_per_child=1)
+        pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx, max_tasks_per_child=1,
+                                   initializer=ignore_interrupts)
     try:
         if progress and todo:
             n_maps = len({(c.map, c.cell_size) for c in todo})
@@ -601,16 +603,8 @@ def run_suite(cases: Sequence[MapCase], out: str | Path, *, jobs: int | None = N
                 for c in order:
                     keep(c, *_run_case_safely(c, str(folder), processes, record))
             else:
-                pending = {pool.submit(_run_case_safely, c, str(folder), processes, record): c for c in order}
-                try:
-                    while pending:
-                        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                        for fut in finished:
-                            keep(pending.pop(fut), *fut.result())
-                except BaseException:
-                    for fut in pending:
-                        fut.cancel()  # do not start the rest on an error or Ctrl-C
-                    raise
+                collect_runs(pool, ((c, _run_case_safely, (c, str(folder), processes, record)) for c in order),
+                             lambda case, got: keep(case, *got))
         bar.close()
     finally:
         if pool is not None:

@@ -15,6 +15,9 @@ import itertools
 import math
 import multiprocessing
 import os
+import signal
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -243,17 +246,79 @@ def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, p
                 keep(run_point(p, str(folder), processes, record))
         else:
             ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=ignore_interrupts) as pool:
                 # longest runs first keeps every worker busy to the end
                 order = sorted(todo, key=lambda p: -(p.agents or 0))
-                pending = {pool.submit(run_point, p, str(folder), processes, record): p for p in order}
-                while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        pending.pop(fut)
-                        keep(fut.result())
+                collect_runs(pool, ((p, run_point, (p, str(folder), processes, record)) for p in order),
+                             lambda _point, row: keep(row))
     bar.close()
     return read_rows(out), made
+
+
+def ignore_interrupts() -> None:
+    """A pool worker's initializer: Ctrl-C at a terminal reaches every process of the group, and a worker must
+    finish its run (its parent decides, :func:`collect_runs`) rather than die half-way through it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def collect_runs(pool: ProcessPoolExecutor, calls: Iterable[tuple[Any, Callable, tuple]],
+                 keep: Callable[[Any, Any], None], *, say: Callable[[str], None] | None = None,
+                 poll: float = 0.25) -> None:
+    """Submit each of ``calls`` ((point, function, arguments)) to ``pool`` and hand each result to
+    ``keep(point, result)`` as it finishes. On the first Ctrl-C or SIGTERM no more runs start and the ones in
+    flight are finished and kept, so the CSV loses no run that was made; on a second, the workers are ended and
+    their runs dropped. Either way KeyboardInterrupt is raised at the end (the command exits 130; resuming runs
+    the rest). The handlers only count signals: a row is never cut half-written. The workers must ignore SIGINT
+    (:func:`ignore_interrupts`)."""
+    say = say or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    signals = [0]
+
+    def count(signum, frame) -> None:
+        signals[0] += 1
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, count) for sig in (signal.SIGINT, signal.SIGTERM)}
+    pending: dict = {}
+    try:
+        for point, fn, args in calls:
+            if signals[0]:
+                break
+            pending[pool.submit(fn, *args)] = point
+        told = False
+        while pending:
+            if signals[0] >= 2:
+                _end_workers(pool)
+                break
+            if signals[0] and not told:
+                told = True
+                for fut in list(pending):
+                    if fut.cancel():
+                        pending.pop(fut)
+                say(f"voronav: interrupted: finishing the {len(pending)} run(s) in flight and keeping their rows "
+                    "(interrupt again to drop them)")
+            finished, _ = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                keep(pending.pop(fut), fut.result())
+    except BaseException:
+        for fut in pending:
+            fut.cancel()  # an error: none of the rest starts
+        raise
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if signals[0]:
+        raise KeyboardInterrupt
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate a pool's workers (a second interrupt: their runs are dropped). The executor has no public way
+    before Python 3.14; its worker table is the same in 3.11-3.13."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        try:
+            proc.terminate()
+        except (OSError, ValueError):
+            pass
 
 
 def _write_rows_atomically(path: Path, fieldnames: list[str], rows: list[dict]) -> None:
