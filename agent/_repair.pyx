@@ -1,5 +1,6 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False, cdivision=True
-"""The field repair's loops, compiled (agent/planner.py, ``Planner.repair``).
+"""Loops compiled: the field repair's (agent/planner.py, ``Planner.repair``) and a committed run's tube check
+(agent/commit.py).
 
 Each function gives exactly what the Python code it stands in for in agent/planner.py gives
 (``Planner._subtrees_numpy``, ``Planner._search_graph_numpy``, ``encode_hops``), and the Dijkstra that follows
@@ -9,6 +10,8 @@ pays for is the number of its steps, not their size: the subtree walk is one ste
 hundreds of levels of a few states each, and the search's graph is gathered through a dozen temporaries of the
 redone states' edges. Here each is one pass.
 """
+
+from libc.math cimport sqrt
 
 import numpy as np
 
@@ -125,3 +128,38 @@ def encode_hops(const int[::1] fwd_ptr, const int[::1] fwd_idx, const long long[
         else:
             return out, s
     return out, -1
+
+
+def polyline_distance(double q0, double q1, const double[:, ::1] pts, Py_ssize_t k, double frac, bint interp):
+    """Distance from (q0, q1) to the polyline through ``pts[0..k]`` and, with ``interp``, a last point ``frac``
+    of the way from ``pts[k]`` to ``pts[k + 1]`` (agent/commit.py's ``_polyline_distance``, which checks a
+    committed run's tube: the same arithmetic in the same order, so the same bits; at least two points)."""
+    cdef Py_ssize_t n = k + 1 + (1 if interp else 0), i
+    cdef double ax, ay, bx, by, ex, ey, L2, u, dx, dy, dd, best = INF
+    for i in range(n - 1):
+        ax = pts[i, 0]
+        ay = pts[i, 1]
+        if interp and i == k:
+            bx = pts[k, 0] + frac * (pts[k + 1, 0] - pts[k, 0])
+            by = pts[k, 1] + frac * (pts[k + 1, 1] - pts[k, 1])
+        else:
+            bx = pts[i + 1, 0]
+            by = pts[i + 1, 1]
+        ex = bx - ax
+        ey = by - ay
+        L2 = ex * ex + ey * ey
+        if L2 < 1e-18:
+            L2 = 1e-18
+        u = ((q0 - ax) * ex + (q1 - ay) * ey) / L2
+        if u < 0.0:
+            u = 0.0
+        elif u > 1.0:
+            u = 1.0
+        dx = ax + u * ex - q0
+        dy = ay + u * ey - q1
+        dd = dx * dx + dy * dy
+        if dd != dd:
+            return dd  # NaN, as numpy's min gives
+        if dd < best:
+            best = dd
+    return sqrt(best)

@@ -53,6 +53,11 @@ from voronav.agent.bvc import HalfPlanes, furthest_inside_along_path
 from voronav.agent.control import ControllerParams, UnicycleLimits, arc_displacement, track
 
 _EPS = 1e-6
+
+try:  # the tube check's loop, compiled when the package is installed (setup.py); numpy gives the same bits
+    from voronav.agent import _repair as _compiled
+except ImportError:
+    _compiled = None
 EXACT = 0.005  # m: a tick's arc (0.1 m at up to 2 rad/m) is this close to its chord
 
 
@@ -348,7 +353,21 @@ def _project(q: np.ndarray, pts: np.ndarray, s: np.ndarray) -> float:
 
 def _polyline_distance(q: np.ndarray, pts: np.ndarray, upto: float) -> float:
     """Distance from a point to the polyline through ``pts`` from its first point up to fractional index
-    ``upto`` (a run's samples: index k is k samples after the beacon)."""
+    ``upto`` (a run's samples: index k is k samples after the beacon). Compiled when built
+    (agent/_repair.pyx's ``polyline_distance``: the same bits)."""
+    n = pts.shape[0]
+    upto = min(max(upto, 0.0), n - 1.0)
+    k = int(math.floor(upto + _EPS))
+    frac = upto - k
+    interp = frac > _EPS and k + 1 < n
+    if k == 0 and not interp:
+        return float(math.hypot(q[0] - pts[0, 0], q[1] - pts[0, 1]))
+    if _compiled is not None and pts.dtype == np.float64 and pts.flags.c_contiguous and pts.shape[1] == 2:
+        return _compiled.polyline_distance(float(q[0]), float(q[1]), pts, k, frac, interp)
+    return _polyline_distance_numpy(q, pts, upto)
+
+
+def _polyline_distance_numpy(q: np.ndarray, pts: np.ndarray, upto: float) -> float:
     used = _prefix(pts, upto)
     if used.shape[0] == 1:
         return float(math.hypot(q[0] - used[0, 0], q[1] - used[0, 1]))

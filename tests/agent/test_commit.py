@@ -183,3 +183,23 @@ def test_a_beacon_a_tick_old_is_where_the_ticks_chosen_command_took_the_robot():
     assert pts.shape[0] == 2 and buf == pytest.approx(P.tube + 0.01 + 0.05)
     pts, buf = swept(0.0, 0.0, run, 3 * DT, P, 1.0, DT)  # older: the stretch again (it may have fallen behind)
     assert pts.shape[0] == 4 and buf == pytest.approx(P.tube + 0.01 + 0.05)
+
+
+@settings(max_examples=400, deadline=None)
+@given(n=st.integers(1, 25), scale=st.sampled_from([1e-4, 0.05, 1.0]), seed=st.integers(0, 2**31 - 1),
+       upto=st.floats(-0.5, 26.0), repeat=st.booleans())
+def test_the_compiled_tube_check_is_numpys_to_the_last_bit(n, scale, seed, upto, repeat):
+    """The distance to a run's polyline up to a fractional sample, compiled (agent/_repair.pyx), is numpy's to
+    the last bit, zero-length segments and points past either end included: a commitment's tube check, and so
+    every run of `commit`, is the same whichever code made it."""
+    from voronav.agent import commit as commit_module
+
+    assert commit_module._compiled is not None, "voronav.agent._repair is not built: run `pip install -e .`"
+    rng = np.random.default_rng(seed)
+    pts = np.cumsum(rng.normal(0.0, scale, (n, 2)), axis=0) + rng.normal(0.0, 10.0, 2)
+    if repeat and n > 2:
+        pts[1] = pts[0]
+    q = pts[int(rng.integers(n))] + rng.normal(0.0, 3 * scale, 2)
+    got = commit_module._polyline_distance(q, pts, upto)
+    want = commit_module._polyline_distance_numpy(q, pts, upto)
+    assert got == want and math.isfinite(got)
