@@ -4,7 +4,9 @@ service and one process per robot, spawned and ended by pid (tools.orchestrator.
 from __future__ import annotations
 
 import json
+import os
 import secrets
+import signal
 import threading
 import time
 from pathlib import Path
@@ -41,6 +43,18 @@ def wait_for_line(log: Path, text: str, timeout: float) -> None:
             return
         time.sleep(0.1)
     raise AssertionError(f"{log.name} never said {text!r}: {log.read_text() if log.exists() else '(no log)'}")
+
+
+def interrupt(proc, timeout: float):
+    """SIGINT to ``proc`` alone (as `kill -INT` sends it), then its (stdout, stderr) once it exits within
+    ``timeout`` s; killed by pid if it does not."""
+    try:
+        os.kill(proc.pid, signal.SIGINT)
+        return proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def alive(pid: int) -> bool:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.e2e.conftest import alive, child_pids
+from tests.e2e.conftest import alive, child_pids, interrupt
 from voronav.tools.inprocess import run_inprocess
 from voronav.tools.orchestrator import child_env
 from voronav.tools.runfile import load_run, recompute_metrics
@@ -239,8 +239,7 @@ def test_ctrl_c_leaves_no_child_and_a_readable_mcap(tmp_path):
         assert mcap.exists(), "the run never started recording"
         kids = child_pids(proc.pid)
         assert len(kids) == 12  # world, reservation, 10 agents
-        os.kill(proc.pid, signal.SIGINT)
-        out, err = proc.communicate(timeout=90)
+        out, err = interrupt(proc, 90)
     finally:
         if proc.poll() is None:
             proc.kill()

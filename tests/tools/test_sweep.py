@@ -300,30 +300,21 @@ def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path,
 def test_an_interrupted_sweep_keeps_the_runs_in_flight_and_resumes_the_rest(tmp_path):
     """Ctrl-C (SIGINT to the sweep only, as `kill -INT` sends it) stops new runs from starting, finishes the ones
     in flight and writes their rows, and exits 130; run again, the sweep makes exactly the rest."""
-    import os
-    import signal
     import subprocess
     import sys
     import time
+
+    from tests.e2e.conftest import child_pids, interrupt
 
     out = tmp_path / "s.csv"
     cmd = [sys.executable, "-m", "voronav", "sweep", "--env", "env1", "--agents", "3", "--variants", "full",
            "--delay", "0", "--seeds", "0,1,2,3,4,5", "--jobs", "2", "--no-mcap", "--quiet", "-o", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:  # the pool's workers are up: runs submitted
-            if len(children.read_text().split()) >= 2:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, proc.communicate()
-        os.kill(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None and len(child_pids(proc.pid)) < 2:
+        time.sleep(0.05)  # polling for the pool's workers (runs are submitted as they start), bounded
+    assert proc.poll() is None, proc.communicate()
+    _, err = interrupt(proc, 300)
     assert proc.returncode == 130, err
     assert "finishing the " in err, err
     in_flight = int(err.split("finishing the ")[1].split(" run(s)")[0])
