@@ -672,16 +672,21 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
-    from voronav.tools.table import format_table, run_table
+    from voronav.tools.table import TableInterrupted, format_table, run_table
 
     for variant in args.variants.split(","):
         _check_variant_available(variant.strip())
-    rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.quiet,
-                     processes=not args.inprocess, folder=Path(args.output))
+    code = EXIT_MADE
+    try:
+        rows = run_table(jobs=args.jobs, only=args.rows, variants=args.variants, progress=not args.quiet,
+                         processes=not args.inprocess, folder=Path(args.output))
+    except TableInterrupted as stop:  # the table of the runs that were made, then the interrupted exit code
+        print(f"voronav: interrupted: {stop.made} of {stop.total} runs made; their rows:", file=sys.stderr)
+        rows, code = stop.rows, EXIT_INTERRUPTED
     print(format_table(rows))
     if args.json:
         print(json.dumps({"rows": rows}))
-    return 0
+    return code
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from voronav.tools.sweep import collect_runs, ignore_interrupts
 from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.scenario import VARIANTS
 
@@ -147,28 +148,42 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
     work.sort(key=lambda w: -w[2])  # the longest runs first keeps both workers busy to the end
     results: dict[tuple[str, float, int, str], dict] = {}
     bar = make_bar(len(work), unit="run", desc="table", disable=not progress)
-    if processes:
+    interrupted = False
+    if processes or jobs <= 1:
         folder = Path(folder or "runs/table")
-        for w in work:
-            bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
-            results[w] = _one_fleet(*w, folder)
-            bar.update(1)
-    elif jobs <= 1:
-        for w in work:
-            bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
-            results[w] = _one_run(*w)
-            bar.update(1)
+        try:
+            for w in work:
+                bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
+                results[w] = _one_fleet(*w, folder) if processes else _one_run(*w)
+                bar.update(1)
+        except KeyboardInterrupt:  # the run under way is lost; the ones made are kept
+            interrupted = True
     else:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads or sessions
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures = {pool.submit(_one_run, *w): w for w in work}
-            for fut in as_completed(futures):
-                w = futures[fut]
-                results[w] = fut.result()
-                bar.set_postfix_str(f"done {w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
-                bar.update(1)
+
+        def keep(w: tuple, metrics: dict) -> None:
+            results[w] = metrics
+            bar.set_postfix_str(f"done {w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
+            bar.update(1)
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=ignore_interrupts) as pool:
+            try:
+                collect_runs(pool, ((w, _one_run, w) for w in work), keep)
+            except KeyboardInterrupt:
+                interrupted = True
     bar.close()
     rows = table_rows(results)
     global_order = {(r.env, r.spacing, r.agents): i for i, r in enumerate(PAPER_TABLE_I)}
     rows.sort(key=lambda r: (global_order[(r["env"], r["spacing"], r["agents"])], r["variant"] != "independent"))
+    if interrupted:
+        raise TableInterrupted(rows, len(results), len(work))
     return rows
+
+
+class TableInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during :func:`run_table`: the rows of the runs that were made (with ``jobs`` > 1 the
+    runs in flight were finished first)."""
+
+    def __init__(self, rows: list[dict], made: int, total: int) -> None:
+        super().__init__(f"{made} of {total} runs made")
+        self.rows, self.made, self.total = rows, made, total

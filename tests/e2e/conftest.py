@@ -45,6 +45,15 @@ def wait_for_line(log: Path, text: str, timeout: float) -> None:
     raise AssertionError(f"{log.name} never said {text!r}: {log.read_text() if log.exists() else '(no log)'}")
 
 
+def wait_for_children(proc, n: int, timeout: float) -> None:
+    """Poll until ``proc`` has ``n`` children (a pool's workers: its runs are submitted as they start), bounded
+    by ``timeout`` s; ``proc`` must still be running then."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None and len(child_pids(proc.pid)) < n:
+        time.sleep(0.05)  # polling /proc, bounded
+    assert proc.poll() is None, proc.communicate()
+
+
 def interrupt(proc, timeout: float):
     """SIGINT to ``proc`` alone (as `kill -INT` sends it), then its (stdout, stderr) once it exits within
     ``timeout`` s; killed by pid if it does not."""

@@ -111,6 +111,27 @@ def test_a_closed_stdout_pipe_ends_quietly(monkeypatch, capsys):
 
 
 # ------------------------------------------------------------------------------------------- a newcomer's edges
+@pytest.mark.slow
+def test_an_interrupted_table_prints_the_rows_it_made(tmp_path):
+    """Ctrl-C (SIGINT to the command alone) during `voronav table` finishes the runs in flight and prints the
+    table of the runs made, then exits 130: minutes of runs are not thrown away."""
+    import subprocess
+    import sys
+
+    from tests.e2e.conftest import interrupt, wait_for_children
+
+    cmd = [sys.executable, "-m", "voronav", "table", "--inprocess", "--rows", "env2:4:5,env1:4:10",
+           "--variants", "independent,full", "--jobs", "2", "--quiet", "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    wait_for_children(proc, 2, 60)
+    out, err = interrupt(proc, 300)
+    assert proc.returncode == 130, err
+    made = int(err.split(" of 4 runs made")[0].split()[-1])
+    rows = json.loads(out.strip().splitlines()[-1])["rows"]
+    assert 1 <= made < 4 and len(rows) == made  # the ones in flight were finished, the rest never started
+    assert "ours / paper" in out and all(r["success_rate"] is not None for r in rows)
+
+
 def test_version_and_the_exit_code_table_in_every_help(capsys):
     from voronav import __version__
 

@@ -302,18 +302,14 @@ def test_an_interrupted_sweep_keeps_the_runs_in_flight_and_resumes_the_rest(tmp_
     in flight and writes their rows, and exits 130; run again, the sweep makes exactly the rest."""
     import subprocess
     import sys
-    import time
 
-    from tests.e2e.conftest import child_pids, interrupt
+    from tests.e2e.conftest import interrupt, wait_for_children
 
     out = tmp_path / "s.csv"
     cmd = [sys.executable, "-m", "voronav", "sweep", "--env", "env1", "--agents", "3", "--variants", "full",
            "--delay", "0", "--seeds", "0,1,2,3,4,5", "--jobs", "2", "--no-mcap", "--quiet", "-o", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and proc.poll() is None and len(child_pids(proc.pid)) < 2:
-        time.sleep(0.05)  # polling for the pool's workers (runs are submitted as they start), bounded
-    assert proc.poll() is None, proc.communicate()
+    wait_for_children(proc, 2, 60)
     _, err = interrupt(proc, 300)
     assert proc.returncode == 130, err
     assert "finishing the " in err, err
