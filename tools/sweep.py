@@ -137,6 +137,8 @@ def run_one(sc: Scenario, run_id: str, mcap: Path | None, *, processes: bool = F
         from voronav.tools.orchestrator import FleetOptions, run_fleet
 
         fr = run_fleet(sc, FleetOptions(mcap=mcap or fleet_mcap))
+        if fr.interrupted:  # the fleet took the Ctrl-C and stopped part-way: its run is no row (resuming makes it)
+            raise KeyboardInterrupt
         if not fr.summary.ok and not fr.summary.get("degraded"):
             raise RunNotMadeError(f"{run_id}: the run could not be made: {fr.summary.error}")
         summary = fr.summary.to_dict()

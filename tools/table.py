@@ -127,6 +127,8 @@ def _one_fleet(env: str, spacing: float, agents: int, variant: str, folder: Path
 
     sc = load_scenario(env, agents=agents, spacing=spacing, variant=variant)
     fr = run_fleet(sc, FleetOptions(mcap=folder / f"{env}-{spacing:g}m-{agents}-{variant}.mcap"))
+    if fr.interrupted:  # the fleet took the Ctrl-C and stopped part-way: no row of it
+        raise KeyboardInterrupt
     if not fr.summary.get("ok"):
         raise RunNotMadeError(f"{env} {spacing:g} m {agents} agents {variant}: the run could not be made: "
                            f"{fr.summary.get('error', fr.summary.get('end_reason'))}")

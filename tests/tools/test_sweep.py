@@ -321,3 +321,22 @@ def test_an_interrupted_sweep_keeps_the_runs_in_flight_and_resumes_the_rest(tmp_
     assert again.returncode == 0, again.stderr
     rows = read_rows(out)
     assert sorted(r["seed"] for r in rows) == [0, 1, 2, 3, 4, 5]
+
+
+@pytest.mark.e2e
+def test_a_fleet_interrupted_mid_run_leaves_no_row(tmp_path):
+    """Ctrl-C during a `--processes` sweep: the fleet stops part-way, and its partial run is not written as a
+    row (it was, and the sweep went on to the next run); the sweep exits 130 and resuming makes the run whole."""
+    import subprocess
+    import sys
+
+    from tests.e2e.conftest import interrupt, wait_for_children
+
+    out = tmp_path / "f.csv"
+    cmd = [sys.executable, "-m", "voronav", "sweep", "--env", "env1", "--agents", "3", "--variants", "full",
+           "--delay", "0", "--seeds", "0,1", "--processes", "--no-mcap", "--quiet", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    wait_for_children(proc, 5, 120)  # the fleet is up: the world, the service and three robots
+    _, err = interrupt(proc, 120)
+    assert proc.returncode == 130, err
+    assert read_rows(out) == []
