@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from voronav.tools.argtypes import csv_list
-from voronav.tools.sweep import collect_runs, ignore_interrupts
+from voronav.tools.sweep import collect_runs, ignore_interrupts, run_in_turn
 from voronav.world.errors import RunNotMadeError, ScenarioError, VoronavError
 from voronav.world.messages import Variant
 from voronav.world.provenance import PROVENANCE_COLUMNS, check_resume, describe_versions
@@ -600,8 +600,8 @@ def run_suite(cases: Sequence[MapCase], out: str | Path, *, jobs: int | None = N
             sizes: dict[str, float] = {}
             order = sorted(todo, key=lambda c: -_cost(c, sizes))  # longest first keeps every worker busy to the end
             if pool is None:
-                for c in order:
-                    keep(c, *_run_case_safely(c, str(folder), processes, record))
+                run_in_turn(((c, _run_case_safely, (c, str(folder), processes, record)) for c in order),
+                            lambda case, got: keep(case, *got))
             else:
                 collect_runs(pool, ((c, _run_case_safely, (c, str(folder), processes, record)) for c in order),
                              lambda case, got: keep(case, *got))

@@ -244,8 +244,8 @@ def run_sweep(points: list[SweepPoint], out: Path, *, jobs: int | None = None, p
                 on_row(row)
 
         if jobs <= 1 or len(todo) <= 1:
-            for p in todo:
-                keep(run_point(p, str(folder), processes, record))
+            run_in_turn(((p, run_point, (p, str(folder), processes, record)) for p in todo),
+                        lambda _point, row: keep(row))
         else:
             ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads
             with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=ignore_interrupts) as pool:
@@ -306,6 +306,39 @@ def collect_runs(pool: ProcessPoolExecutor, calls: Iterable[tuple[Any, Callable,
         for fut in pending:
             fut.cancel()  # an error: none of the rest starts
         raise
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if signals[0]:
+        raise KeyboardInterrupt
+
+
+def run_in_turn(calls: Iterable[tuple[Any, Callable, tuple]], keep: Callable[[Any, Any], None]) -> None:
+    """:func:`collect_runs` one run at a time, in this process: on the first Ctrl-C or SIGTERM the run under way
+    is finished and kept and no other starts; a second one stops it (it is dropped; never while a row is being
+    kept). KeyboardInterrupt is raised at the end either way. A fleet of processes takes the signal itself and
+    stops part-way (``run_one`` then raises KeyboardInterrupt: its run is dropped)."""
+    signals, keeping = [0], [False]
+
+    def count(signum, frame) -> None:
+        signals[0] += 1
+        if signals[0] == 1:  # os.write: no buffered stream is touched from a handler
+            os.write(2, b"voronav: interrupted: finishing the run under way and keeping its row "
+                        b"(interrupt again to drop it)\n")
+        elif not keeping[0]:
+            raise KeyboardInterrupt
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, count) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for point, fn, args in calls:
+            if signals[0]:
+                break
+            result = fn(*args)
+            keeping[0] = True
+            keep(point, result)
+            keeping[0] = False
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -8,7 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from voronav.tools.sweep import collect_runs, ignore_interrupts
+from voronav.tools.sweep import collect_runs, ignore_interrupts, run_in_turn
 from voronav.world.errors import RunNotMadeError, VoronavError
 from voronav.world.scenario import VARIANTS
 
@@ -153,12 +153,18 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
     interrupted = False
     if processes or jobs <= 1:
         folder = Path(folder or "runs/table")
+
+        def one(w: tuple) -> dict:
+            bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
+            return _one_fleet(*w, folder) if processes else _one_run(*w)
+
+        def kept(w: tuple, metrics: dict) -> None:
+            results[w] = metrics
+            bar.update(1)
+
         try:
-            for w in work:
-                bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
-                results[w] = _one_fleet(*w, folder) if processes else _one_run(*w)
-                bar.update(1)
-        except KeyboardInterrupt:  # the run under way is lost; the ones made are kept
+            run_in_turn(((w, one, (w,)) for w in work), kept)
+        except KeyboardInterrupt:
             interrupted = True
     else:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads or sessions

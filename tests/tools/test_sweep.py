@@ -340,3 +340,28 @@ def test_a_fleet_interrupted_mid_run_leaves_no_row(tmp_path):
     _, err = interrupt(proc, 120)
     assert proc.returncode == 130, err
     assert read_rows(out) == []
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_in_one_process_finishes_the_run_under_way(tmp_path):
+    """With --jobs 1 the runs go one after another in the sweep's own process: the first Ctrl-C lets the run
+    under way finish and keeps its row, and no other starts."""
+    import subprocess
+    import sys
+    import time
+
+    from tests.e2e.conftest import interrupt
+
+    out = tmp_path / "one.csv"
+    cmd = [sys.executable, "-m", "voronav", "sweep", "--env", "env1", "--agents", "3", "--variants", "full",
+           "--delay", "0", "--seeds", "0,1,2", "--jobs", "1", "--no-mcap", "--quiet", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None and not (out.exists() and out.stat().st_size):
+        time.sleep(0.05)  # polling for the CSV's header: the first run starts right after it (bounded)
+    assert proc.poll() is None, proc.communicate()
+    _, err = interrupt(proc, 300)
+    assert proc.returncode == 130, err
+    assert "finishing the run under way" in err
+    rows = read_rows(out)
+    assert len(rows) == 1 and rows[0]["seed"] == 0 and rows[0]["success_rate"] == 1.0
