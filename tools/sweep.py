@@ -279,14 +279,21 @@ def collect_runs(pool: ProcessPoolExecutor, calls: Iterable[tuple[Any, Callable,
         signals[0] += 1
 
     previous = {}
-    if threading.current_thread() is threading.main_thread():
+    main = threading.current_thread() is threading.main_thread()
+    if main:
         previous = {sig: signal.signal(sig, count) for sig in (signal.SIGINT, signal.SIGTERM)}
     pending: dict = {}
     try:
         for point, fn, args in calls:
             if signals[0]:
                 break
-            pending[pool.submit(fn, *args)] = point
+            if main:  # a submit may spawn a worker, which inherits an ignored SIGINT: one still importing when a
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # terminal's Ctrl-C came would die of it and break
+            try:  # the whole pool (a Ctrl-C in these few milliseconds is not seen)
+                pending[pool.submit(fn, *args)] = point
+            finally:
+                if main:
+                    signal.signal(signal.SIGINT, count)
         told = False
         while pending:
             if signals[0] >= 2:

@@ -54,12 +54,33 @@ def wait_for_children(proc, n: int, timeout: float) -> None:
     assert proc.poll() is None, proc.communicate()
 
 
-def interrupt(proc, timeout: float):
-    """SIGINT to ``proc`` alone (as `kill -INT` sends it), then its (stdout, stderr) once it exits within
-    ``timeout`` s; killed by pid if it does not."""
+def interrupt(proc, timeout: float, *, until: str | None = None, group: bool = False):
+    """SIGINT to ``proc`` alone (as `kill -INT` sends it), or to its process group (``group``: as a terminal's
+    Ctrl-C; ``proc`` must have its own session), then its (stdout, stderr) once it exits within ``timeout`` s;
+    killed by pid if it does not. ``until``: what ``proc`` says on stderr when it has taken the signal; not said
+    within 3 s (a signal that came while it could not take it), the signal is sent again, up to five times."""
+    out: list = []
+    err: list = []
+    empty = "" if proc.text_mode else b""
+    readers = [threading.Thread(target=lambda s=stream, b=buf: b.extend(s), daemon=True)
+               for stream, buf in ((proc.stdout, out), (proc.stderr, err)) if stream is not None]
+    for r in readers:
+        r.start()
     try:
-        os.kill(proc.pid, signal.SIGINT)
-        return proc.communicate(timeout=timeout)
+        for _ in range(5 if until else 1):
+            if group:
+                os.killpg(proc.pid, signal.SIGINT)
+            else:
+                os.kill(proc.pid, signal.SIGINT)
+            deadline = time.monotonic() + 3
+            while until and time.monotonic() < deadline and proc.poll() is None and until not in empty.join(err):
+                time.sleep(0.05)  # polling what it has said so far, bounded
+            if not until or until in empty.join(err) or proc.poll() is not None:
+                break
+        proc.wait(timeout=timeout)
+        for r in readers:
+            r.join(timeout=10)
+        return empty.join(out), empty.join(err)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -124,7 +124,7 @@ def test_an_interrupted_table_prints_the_rows_it_made(tmp_path):
            "--variants", "independent,full", "--jobs", "2", "--quiet", "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     wait_for_children(proc, 2, 60)
-    out, err = interrupt(proc, 300)
+    out, err = interrupt(proc, 300, until="finishing the")
     assert proc.returncode == 130, err
     made = int(err.split(" of 4 runs made")[0].split()[-1])
     rows = json.loads(out.strip().splitlines()[-1])["rows"]

@@ -310,7 +310,7 @@ def test_an_interrupted_sweep_keeps_the_runs_in_flight_and_resumes_the_rest(tmp_
            "--delay", "0", "--seeds", "0,1,2,3,4,5", "--jobs", "2", "--no-mcap", "--quiet", "-o", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_for_children(proc, 2, 60)
-    _, err = interrupt(proc, 300)
+    _, err = interrupt(proc, 300, until="finishing the")
     assert proc.returncode == 130, err
     assert "finishing the " in err, err
     in_flight = int(err.split("finishing the ")[1].split(" run(s)")[0])
@@ -365,3 +365,25 @@ def test_an_interrupted_sweep_in_one_process_finishes_the_run_under_way(tmp_path
     assert "finishing the run under way" in err
     rows = read_rows(out)
     assert len(rows) == 1 and rows[0]["seed"] == 0 and rows[0]["success_rate"] == 1.0
+
+
+@pytest.mark.slow
+def test_a_terminals_ctrl_c_while_the_workers_start_breaks_no_pool(tmp_path):
+    """A terminal's Ctrl-C reaches the whole process group, the pool's workers too, and one still importing
+    would die of it and break the pool (every run in flight lost, a traceback): the workers start with SIGINT
+    ignored, so the sweep finishes the runs in flight and keeps them."""
+    import subprocess
+    import sys
+
+    from tests.e2e.conftest import interrupt, wait_for_children
+
+    out = tmp_path / "g.csv"
+    cmd = [sys.executable, "-m", "voronav", "sweep", "--env", "env1", "--agents", "3", "--variants", "full",
+           "--delay", "0", "--seeds", "0,1,2,3,4,5", "--jobs", "2", "--no-mcap", "--quiet", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    wait_for_children(proc, 2, 60)  # the workers are spawned: they are importing now
+    _, err = interrupt(proc, 300, until="finishing the", group=True)  # the test's own group is apart
+    assert proc.returncode == 130, err
+    assert "BrokenProcessPool" not in err and "finishing the" in err
+    rows = read_rows(out)
+    assert 1 <= len(rows) < 6 and all(r["success_rate"] == 1.0 for r in rows)
