@@ -151,6 +151,12 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
     results: dict[tuple[str, float, int, str], dict] = {}
     bar = make_bar(len(work), unit="run", desc="table", disable=not progress)
     interrupted = False
+
+    def keep(w: tuple, metrics: dict) -> None:
+        results[w] = metrics
+        bar.set_postfix_str(f"done {w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
+        bar.update(1)
+
     if processes or jobs <= 1:
         folder = Path(folder or "runs/table")
 
@@ -158,22 +164,12 @@ def run_table(*, jobs: int = 2, only: str | None = None, variants: str = "indepe
             bar.set_postfix_str(f"{w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
             return _one_fleet(*w, folder) if processes else _one_run(*w)
 
-        def kept(w: tuple, metrics: dict) -> None:
-            results[w] = metrics
-            bar.update(1)
-
         try:
-            run_in_turn(((w, one, (w,)) for w in work), kept)
+            run_in_turn(((w, one, (w,)) for w in work), keep)
         except KeyboardInterrupt:
             interrupted = True
     else:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold threads or sessions
-
-        def keep(w: tuple, metrics: dict) -> None:
-            results[w] = metrics
-            bar.set_postfix_str(f"done {w[0]} {w[1]:g} m {w[2]} agents {w[3]}")
-            bar.update(1)
-
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=ignore_interrupts) as pool:
             try:
                 collect_runs(pool, ((w, _one_run, w) for w in work), keep)
