@@ -163,3 +163,67 @@ def polyline_distance(double q0, double q1, const double[:, ::1] pts, Py_ssize_t
         if dd < best:
             best = dd
     return sqrt(best)
+
+
+def clip_box(const double[:, ::1] normals, const double[::1] offsets, double xmin, double ymin, double xmax,
+             double ymax):
+    """The box [xmin, xmax] x [ymin, ymax] clipped by every half-plane ``n·p <= o`` in turn (agent/bvc.py's
+    ``_clip_convex``, Sutherland-Hodgman, one plane after the other, the same arithmetic: the same bits): the
+    vertices (m, 2), counter-clockwise; fewer than three rows when nothing is left; None in the rounding case
+    numpy should decide (a convex polygon's vertices change sides at most twice). For drawing a cell."""
+    cdef Py_ssize_t k = normals.shape[0], cap = 2 * (4 + k) + 4, m = 4, j, a, b, q
+    buf = np.empty((2, cap, 2), np.float64)
+    val_arr = np.empty(cap, np.float64)
+    cdef double[:, :, ::1] v = buf
+    cdef double[::1] val = val_arr
+    cdef int cur = 0, nxt
+    cdef double n0, n1, o, t
+    cdef bint all_in, any_in, ia, ib
+    v[0, 0, 0] = xmin
+    v[0, 0, 1] = ymin
+    v[0, 1, 0] = xmax
+    v[0, 1, 1] = ymin
+    v[0, 2, 0] = xmax
+    v[0, 2, 1] = ymax
+    v[0, 3, 0] = xmin
+    v[0, 3, 1] = ymax
+    for j in range(k):
+        n0 = normals[j, 0]
+        n1 = normals[j, 1]
+        o = offsets[j]
+        all_in = True
+        any_in = False
+        for a in range(m):
+            val[a] = (v[cur, a, 0] * n0 + v[cur, a, 1] * n1) - o
+            if val[a] <= 0.0:
+                any_in = True
+            else:
+                all_in = False
+        if all_in:
+            continue
+        if not any_in:
+            return buf[0, :0].copy()
+        nxt = 1 - cur
+        q = 0
+        for a in range(m):
+            b = a + 1
+            if b == m:
+                b = 0
+            ia = val[a] <= 0.0
+            ib = val[b] <= 0.0
+            if q + 2 > cap:
+                return None  # more crossings than a convex polygon has (rounding on a sliver): numpy decides
+            if ia:
+                v[nxt, q, 0] = v[cur, a, 0]
+                v[nxt, q, 1] = v[cur, a, 1]
+                q += 1
+            if ia != ib:
+                t = val[a] / (val[a] - val[b])
+                v[nxt, q, 0] = v[cur, a, 0] + t * (v[cur, b, 0] - v[cur, a, 0])
+                v[nxt, q, 1] = v[cur, a, 1] + t * (v[cur, b, 1] - v[cur, a, 1])
+                q += 1
+        cur = nxt
+        m = q
+        if m < 3:
+            return buf[cur, :m].copy()
+    return buf[cur, :m].copy()

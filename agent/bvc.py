@@ -46,6 +46,11 @@ from dataclasses import dataclass
 import numpy as np
 from shapely.geometry import Polygon
 
+try:  # the telemetry polygon's clipping loop, compiled when the package is installed (setup.py)
+    from voronav.agent import _repair as _compiled
+except ImportError:
+    _compiled = None
+
 COINCIDENT_EPS = 1e-9  # m: closer than this, two positions give no direction for the plane's normal
 
 
@@ -180,7 +185,7 @@ def _clip_convex(poly: np.ndarray, n: np.ndarray, o: float) -> np.ndarray:
     """Sutherland–Hodgman: the part of a convex polygon (vertices [m, 2], CCW) with ``n·p <= o``."""
     if poly.shape[0] == 0:
         return poly
-    val = poly @ n - o
+    val = (poly[:, 0] * n[0] + poly[:, 1] * n[1]) - o  # written out (a matrix product may fuse): clip_box's bits
     inside = val <= 0.0
     if inside.all():
         return poly
@@ -198,28 +203,41 @@ def _clip_convex(poly: np.ndarray, n: np.ndarray, o: float) -> np.ndarray:
     return np.asarray(out).reshape(-1, 2)
 
 
+def _clip_box_numpy(normals: np.ndarray, offsets: np.ndarray, bounds) -> np.ndarray:
+    """The bounds box clipped by each half-plane in turn (agent/_repair.pyx's ``clip_box`` in numpy)."""
+    xmin, ymin, xmax, ymax = bounds
+    poly = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]], dtype=np.float64)
+    for n, o in zip(normals, offsets):
+        poly = _clip_convex(poly, n, float(o))
+        if poly.shape[0] < 3:
+            break
+    return poly
+
+
 def cell_polygon(cell: HalfPlanes, bounds: tuple[float, float, float, float], *, max_radius: float | None = None,
                  centre: Sequence[float] | None = None) -> Polygon:
     """The cell clipped to the bounds box (and to a 32-gon of ``max_radius`` around ``centre`` or the cell's
     origin) as a shapely Polygon, possibly empty; for telemetry."""
     xmin, ymin, xmax, ymax = bounds
-    poly = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]], dtype=np.float64)
-    normals = list(cell.normals)
-    offsets = list(cell.offsets)
+    normals = np.asarray(cell.normals, dtype=np.float64).reshape(-1, 2)
+    offsets = np.asarray(cell.offsets, dtype=np.float64).reshape(-1)
     if max_radius is not None:
         c = np.asarray(centre if centre is not None else cell.origin, dtype=np.float64)
         if c.shape != (2,):
             raise ValueError("max_radius needs a centre: pass centre= or build the cell with an origin")
         # Circumscribed 32-gon: never cuts into the disk, so the drawn cell is never smaller than the real one.
         ang = np.linspace(0.0, 2 * np.pi, 32, endpoint=False)
-        for a in ang:
-            n = np.array([np.cos(a), np.sin(a)])
-            normals.append(n)
-            offsets.append(float(n @ c + max_radius))
-    for n, o in zip(normals, offsets):
-        poly = _clip_convex(poly, np.asarray(n), float(o))
-        if poly.shape[0] < 3:
-            return Polygon()
+        ring = np.column_stack([np.cos(ang), np.sin(ang)])
+        normals = np.concatenate([normals, ring])
+        offsets = np.concatenate([offsets, [float(n @ c + max_radius) for n in ring]])
+    poly = None
+    if _compiled is not None:
+        poly = _compiled.clip_box(np.ascontiguousarray(normals), np.ascontiguousarray(offsets),
+                                  float(xmin), float(ymin), float(xmax), float(ymax))
+    if poly is None:
+        poly = _clip_box_numpy(normals, offsets, bounds)
+    if poly.shape[0] < 3:
+        return Polygon()
     out = Polygon(poly)
     return out if out.is_valid and out.area > 0 else Polygon()
 

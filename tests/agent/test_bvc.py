@@ -137,6 +137,41 @@ def test_cell_polygon_empty_cases():
         cell_polygon(HalfPlanes(np.array([[1.0, 0.0]]), np.array([1.0])), (-5, -5, 5, 5), max_radius=1.0)
 
 
+def test_the_drawn_cells_clipping_is_built_compiled():
+    """The installed package carries the compiled clipping loop (CI installs it; a source tree never built
+    draws with numpy, the same polygons)."""
+    from voronav.agent import bvc
+
+    assert bvc._compiled is not None and hasattr(bvc._compiled, "clip_box")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(0.0, 0.6)), min_size=0, max_size=24),
+       st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.booleans())
+def test_the_compiled_cell_clipping_is_numpys(nbrs, x, y, ring):
+    """agent/_repair.pyx's ``clip_box`` gives numpy's Sutherland-Hodgman polygon to the bit: the same vertices
+    in the same order, and nothing left in the same cases."""
+    from voronav.agent import bvc
+
+    assume(bvc._compiled is not None)
+    p = np.array([x, y])
+    q = np.array([(a, b) for a, b, _ in nbrs]).reshape(-1, 2)
+    keep = np.hypot(q[:, 0] - x, q[:, 1] - y) > 1e-3
+    cell = buffered_voronoi_cell(p, 0.3, q[keep], np.array([r for _, _, r in nbrs])[keep])
+    normals, offsets = cell.normals.reshape(-1, 2), cell.offsets.reshape(-1)
+    if ring:  # the drawing's 32-gon around the robot, and planes that cut everything away
+        ang = np.linspace(0.0, 2 * np.pi, 32, endpoint=False)
+        normals = np.concatenate([normals, np.column_stack([np.cos(ang), np.sin(ang)])])
+        offsets = np.concatenate([offsets, np.full(32, 0.2 + abs(x))])
+    bounds = (x - 5.0, y - 5.0, x + 5.0, y + 5.0)
+    fast = bvc._compiled.clip_box(np.ascontiguousarray(normals), np.ascontiguousarray(offsets), *bounds)
+    slow = bvc._clip_box_numpy(normals, offsets, bounds)
+    assert fast is not None
+    assert (fast.shape[0] < 3) == (slow.shape[0] < 3)
+    if slow.shape[0] >= 3:
+        assert np.array_equal(fast, slow)
+
+
 # ----------------------------------------------------------------------------------------------- properties
 def _separated_robots(data, n_min: int, n_max: int, extent: float = 6.0):
     n = data.draw(st.integers(n_min, n_max), label="n")
