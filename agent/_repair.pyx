@@ -11,7 +11,7 @@ hundreds of levels of a few states each, and the search's graph is gathered thro
 redone states' edges. Here each is one pass.
 """
 
-from libc.math cimport sqrt
+from libc.math cimport hypot, sqrt
 
 import numpy as np
 
@@ -227,3 +227,37 @@ def clip_box(const double[:, ::1] normals, const double[::1] offsets, double xmi
         if m < 3:
             return buf[cur, :m].copy()
     return buf[cur, :m].copy()
+
+
+def aim_samples(const double[::1] x, const double[::1] y, Py_ssize_t progress, const double[::1] marks,
+                double aim_length):
+    """The samples of a path (offsets from ``progress``) that agent/makeway.py's ``aim_points`` picks: for each
+    mark (an arc length ahead, ascending), the first sample at least that far along the path from ``progress``,
+    and the path's last sample when the rest of it is shorter than ``aim_length``; ascending, no repeats. The
+    arc is numpy's running sum of the samples' ``hypot`` steps, added in the same order (the same bits)."""
+    cdef Py_ssize_t n = x.shape[0] - progress, i = 0, j = 0, m = marks.shape[0], q = 0
+    out = np.empty(m + 1, np.int64)
+    cdef long long[::1] o = out
+    cdef double arc = 0.0
+    if n <= 0:
+        return out[:0]
+    while j < m and marks[j] <= arc:  # marks at or before the first sample
+        if q == 0 or o[q - 1] != 0:
+            o[q] = 0
+            q += 1
+        j += 1
+    while j < m and i + 1 < n:
+        i += 1
+        arc = arc + hypot(x[progress + i] - x[progress + i - 1], y[progress + i] - y[progress + i - 1])
+        while j < m and marks[j] <= arc:
+            if q == 0 or o[q - 1] != i:
+                o[q] = i
+                q += 1
+            j += 1
+    while arc < aim_length and i + 1 < n:  # the last sample counts when the rest of the path is shorter
+        i += 1
+        arc = arc + hypot(x[progress + i] - x[progress + i - 1], y[progress + i] - y[progress + i - 1])
+    if arc < aim_length and (q == 0 or o[q - 1] != n - 1):
+        o[q] = n - 1
+        q += 1
+    return out[:q]

@@ -36,6 +36,11 @@ from scipy.sparse.csgraph import dijkstra
 from voronav.agent.neighbours import Neighbours
 from voronav.world.messages import ARRIVED, MAKING_WAY, STOPPED, Beacon
 
+try:  # the aim's arc walk, compiled when the package is installed (setup.py); numpy gives the same points
+    from voronav.agent import _repair as _compiled
+except ImportError:
+    _compiled = None
+
 
 @dataclass(frozen=True)
 class MakeWayParams:
@@ -60,6 +65,16 @@ def aim_points(x: np.ndarray, y: np.ndarray, progress: int, params: MakeWayParam
     """The path ahead of sample ``progress`` as flattened (x, y) pairs, one every ``aim_step`` m of arc over
     ``aim_length`` m, ending at the path's last sample when it is nearer (what ``Beacon.aim`` carries)."""
     x, y = np.asarray(x, float), np.asarray(y, float)
+    marks = np.arange(params.aim_step, params.aim_length + 1e-9, params.aim_step)
+    if _compiled is not None and progress >= 0 and x.flags.c_contiguous and y.flags.c_contiguous:
+        idx = progress + _compiled.aim_samples(x, y, int(progress), marks, float(params.aim_length))
+        return np.round(np.column_stack([x[idx], y[idx]]), 3).ravel().tolist()
+    return _aim_points_numpy(x, y, progress, params, marks)
+
+
+def _aim_points_numpy(x: np.ndarray, y: np.ndarray, progress: int, params: MakeWayParams,
+                      marks: np.ndarray) -> list[float]:
+    """:func:`aim_points` in numpy (agent/_repair.pyx's ``aim_samples`` walks the same arc)."""
     window = 512  # samples looked at: doubled until they span aim_length or reach the end (cumsum is a prefix sum,
     while True:  # so the arc over the window is the arc over the whole rest, as far as it goes)
         xs, ys = x[progress:progress + window], y[progress:progress + window]
@@ -69,7 +84,6 @@ def aim_points(x: np.ndarray, y: np.ndarray, progress: int, params: MakeWayParam
         if arc[-1] > params.aim_length + params.aim_step or progress + window >= x.size:
             break
         window *= 2
-    marks = np.arange(params.aim_step, params.aim_length + 1e-9, params.aim_step)
     idx = np.searchsorted(arc, marks[marks <= arc[-1]])
     idx = np.unique(np.append(idx, xs.size - 1) if arc[-1] < params.aim_length else idx)
     return np.round(np.column_stack([xs[idx], ys[idx]]), 3).ravel().tolist()

@@ -75,13 +75,15 @@ class NeighbourMemory:
         self._heard: dict[int, float] = {}  # robot -> when its newest beacon arrived (this robot's clock)
         self._anchor: dict[int, tuple[float, float, float]] = {}  # robot -> (x, y, t) where it last moved to
         self._order: list[int] | None = None  # the robots heard, by id (kept while no new one is heard) ...
-        self._slot: dict[int, int] = {}  # ... each one's row in _xy ...
-        self._xy = np.zeros((0, 2))  # ... and where its newest beacon places it
+        self._slot: dict[int, int] = {}  # ... each one's index in _xs, _ys ...
+        self._xs: list[float] = []  # ... and where its newest beacon places it (lists: a hearing writes one
+        self._ys: list[float] = []  # element per beacon, and a list takes that at a tenth of an array's cost)
 
     def hear(self, beacons, t: float | None = None) -> None:
         """Keep the newest beacon of each sender (a delayed older one never replaces a newer), heard at ``t``
         (default: when it was sent)."""
-        me, store, slot, heard, anchor = self.me, self.beacons, self._slot, self._heard, self._anchor
+        me, store, slot, heard, anchor, xs, ys = (self.me, self.beacons, self._slot, self._heard, self._anchor,
+                                                  self._xs, self._ys)
         now = None if t is None else float(t)
         for b in beacons:
             rid = b.robot
@@ -93,7 +95,8 @@ class NeighbourMemory:
             store[rid] = b
             row = slot.get(rid)
             if row is not None:
-                self._xy[row] = (b.x, b.y)
+                xs[row] = b.x
+                ys[row] = b.y
             heard[rid] = b.t if now is None else max(now, b.t)
             a = anchor.get(rid)
             if a is None or math.hypot(b.x - a[0], b.y - a[1]) >= STILL:
@@ -116,17 +119,19 @@ class NeighbourMemory:
         every one of them collided)."""
         rows = []
         bound: list[int | None] = []
-        x0, y0, reach = xy[0], xy[1], self.sensing_radius
+        x0, y0, reach = float(xy[0]), float(xy[1]), float(self.sensing_radius)
         beacons = self.beacons
         if self._order is None or len(self._order) != len(beacons):
             self._order = sorted(beacons)
             self._slot = {rid: i for i, rid in enumerate(self._order)}
-            self._xy = np.array([(beacons[rid].x, beacons[rid].y) for rid in self._order]).reshape(-1, 2)
-        # only those within the sensing radius along each axis can be within it (the exact test below decides)
-        d = np.abs(self._xy - (x0, y0))
-        near = np.flatnonzero((d[:, 0] <= reach) & (d[:, 1] <= reach))
+            self._xs = [beacons[rid].x for rid in self._order]
+            self._ys = [beacons[rid].y for rid in self._order]
+        # only those within the sensing radius along each axis can be within it (the exact test below decides);
+        # in plain floats, the same subtraction and comparison numpy would make, without its arrays' cost
+        ys = self._ys
+        near = [i for i, x in enumerate(self._xs) if abs(x - x0) <= reach and abs(ys[i] - y0) <= reach]
         order, timeout, heard, anchor = self._order, self.timeout, self._heard, self._anchor
-        for i in near.tolist():
+        for i in near:
             rid = order[i]
             b = beacons[rid]
             # within the sensing radius, and counts now (_kept)

@@ -46,17 +46,21 @@ def test_aim_points_are_the_path_ahead_every_step():
     assert np.allclose(short[:, 0], [9.5, 10.0])
 
 
-@settings(max_examples=200)
-@given(st.integers(1, 3000), st.floats(0.0, 0.2), st.integers(0, 3000), st.integers(0, 2**31 - 1))
-def test_aim_points_look_at_the_path_ahead_only_and_give_what_the_whole_path_gives(n, step, progress, seed):
-    """aim_points only takes the samples it needs (a window doubled until it spans aim_length); the points are
-    those of the arc over the whole rest of the path, to the last bit, on long paths, short ones and paths with
-    repeated samples (turns on the spot)."""
+@settings(max_examples=300)
+@given(st.integers(1, 3000), st.floats(0.0, 0.2), st.integers(0, 3000), st.integers(0, 2**31 - 1),
+       st.sampled_from([(0.5, 6.0), (0.3, 5.0), (0.7, 2.2), (0.5, 0.4)]))
+def test_aim_points_look_at_the_path_ahead_only_and_give_what_the_whole_path_gives(n, step, progress, seed, aim):
+    """aim_points only takes the samples it needs (compiled, agent/_repair.pyx's ``aim_samples``, when built;
+    else a window doubled until it spans aim_length); the points are those of the arc over the whole rest of the
+    path, to the last bit, on long paths, short ones, paths with repeated samples (turns on the spot) and
+    look-aheads that are no multiple of the step."""
+    from voronav.agent import makeway
+
     rng = np.random.default_rng(seed)
     d = rng.uniform(0.0, step, n) * (rng.random(n) > 0.1)
     heading = np.cumsum(rng.normal(0.0, 0.1, n))
     x, y = np.cumsum(d * np.cos(heading)), np.cumsum(d * np.sin(heading))
-    p = MakeWayParams()
+    p = MakeWayParams(aim_step=aim[0], aim_length=aim[1])
     xs, ys = x[progress:], y[progress:]
     if xs.size == 0:
         assert aim_points(x, y, progress, p) == []
@@ -65,7 +69,9 @@ def test_aim_points_look_at_the_path_ahead_only_and_give_what_the_whole_path_giv
     marks = np.arange(p.aim_step, p.aim_length + 1e-9, p.aim_step)
     idx = np.searchsorted(arc, marks[marks <= arc[-1]])
     idx = np.unique(np.append(idx, xs.size - 1) if arc[-1] < p.aim_length else idx)
-    assert aim_points(x, y, progress, p) == np.round(np.column_stack([xs[idx], ys[idx]]), 3).ravel().tolist()
+    want = np.round(np.column_stack([xs[idx], ys[idx]]), 3).ravel().tolist()
+    assert aim_points(x, y, progress, p) == want
+    assert makeway._aim_points_numpy(x, y, progress, p, marks) == want  # the twin of a tree never built
 
 
 def test_a_parked_robot_waits_for_patience_then_leaves_clear_of_the_askers_path_and_comes_back():
