@@ -167,7 +167,7 @@ class AgentCore:
         self.neighbours = NeighbourMemory(agent.id, timeout=cfg.beacon_timeout, sensing_radius=cfg.sensing_radius)
         self.navigator = Navigator(agent.id, lattice, self.goal, cfg.robot_radius, cfg.goal_tolerance,
                                    cfg.navigator, cfg.congestion)
-        self.tracker = PathTracker(cfg.tracker)
+        self.tracker = PathTracker(cfg.tracker, self._clearance, cfg.robot_radius)
         self.gate = CorridorGate(agent.id, corridors, cfg.robot_radius, clearance, corridor_params=cfg.corridor,
                                  params=cfg.gate) if self.variant.corridors else None
         self.resolver = DeadlockResolver(agent.id, cfg.robot_radius, cfg.deadlock,
@@ -596,6 +596,7 @@ class AgentCore:
             last += 1
         if stop_index is not None:
             last = min(last, max(stop_index, lo))
+        last = tracker.in_sight((float(sim[0]), float(sim[1])), k, last)
         if last >= path.x.size - 1:
             return np.asarray(self.goal, float)
         return np.array([path.x[last], path.y[last]])

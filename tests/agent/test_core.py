@@ -16,7 +16,7 @@ from voronav.agent.deadlock import DeadlockParams, DeadlockResolver
 from voronav.agent.gate import CorridorGate, GateParams
 from voronav.agent.neighbours import NeighbourMemory, Neighbours
 from voronav.agent.planner import Path as LatticePath
-from voronav.agent.tracker import PathTracker, TrackerParams
+from voronav.agent.tracker import Limit, PathTracker, TrackerParams
 from voronav.agent.variant import VariantFlags
 from voronav.world.corridors import scenario_corridors
 from voronav.world.messages import (
@@ -174,6 +174,50 @@ def test_tracker_target_looks_ahead_stops_at_the_stop_point_and_in_the_cell():
     assert tr.target((5.0, 0.0), cell, None)[0] <= 0.2 + 1e-9  # the cell ends at x = 0.2
     tr.progress = len(tr.path.x) - 5
     assert tr.target((5.0, 0.0), None, None) == pytest.approx([5.0, 0.0])  # the path's end: the goal itself
+
+
+def _walls(*boxes):
+    """The exact distance to a set of boxes (x0, y0, x1, y1), elementwise, as the controller asks it."""
+    def clearance(x, y):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        out = np.full(np.broadcast(x, y).shape, np.inf)
+        for x0, y0, x1, y1 in boxes:
+            dx = np.maximum(np.maximum(x0 - x, x - x1), 0.0)
+            dy = np.maximum(np.maximum(y0 - y, y - y1), 0.0)
+            out = np.minimum(out, np.hypot(dx, dy))
+        return out if out.ndim else float(out)
+    return clearance
+
+
+def test_tracker_target_stays_in_sight_round_a_corner():
+    """A path down a 1 m wide passage that turns right out of it below the right wall's corner (a door into a
+    room, room-32-32-4): the look-ahead point beyond the corner would have the robot cut it, and the controller
+    stop it at the wall for good. The target is the furthest sample whose straight line keeps the radius."""
+    clearance = _walls((1.0, 1.0, 3.0, 3.0), (-2.0, -2.0, 0.0, 3.0))  # the passage is 0 <= x <= 1 above y = 1
+    down, right = _line_path(0.5, 2.5, 0.5, 0.5), _line_path(0.5, 0.5, 2.5, 0.5)
+    x, y = np.concatenate([down.x, right.x[1:]]), np.concatenate([down.y, right.y[1:]])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    path = LatticePath(np.array([0]), x, y, np.zeros_like(x), s, s.copy())
+    params = TrackerParams(lookahead=1.0)
+    seen, blind = PathTracker(params, clearance, 0.3), PathTracker(params)
+    for tr in (seen, blind):
+        tr.set_path(path)
+        tr.update_progress(np.array([0.68, 1.24]))  # off the path, 0.32 m from the right wall
+    far, why = blind.limit(None, None)
+    assert why is Limit.LOOKAHEAD and x[far] > 0.7  # beyond the corner: the line to it passes 0.3 m from it
+    k, why = seen.limit(None, None)
+    assert why is Limit.SIGHT and seen.progress < k < far
+    f = np.linspace(0.0, 1.0, 200)
+    line = clearance(0.68 + f * (x[k] - 0.68), 1.24 + f * (y[k] - 1.24))
+    assert line.min() >= 0.3 - 1e-3  # in sight, to the check's sampling error
+    nxt = k + 1  # the next sample is not
+    assert clearance(0.68 + f * (x[nxt] - 0.68), 1.24 + f * (y[nxt] - 1.24)).min() < 0.3
+    # Away from the walls, the look-ahead as before, with one lookup
+    calls = []
+    open_tr = PathTracker(params, lambda qx, qy: calls.append(1) or 5.0, 0.3)
+    open_tr.set_path(_line_path(0, 0, 5, 0))
+    open_tr.update_progress(np.array([0.0, 0.1]))
+    assert open_tr.limit(None, None) == (20, Limit.LOOKAHEAD) and len(calls) == 1
 
 
 # ------------------------------------------------------------------------------------------- deadlock resolver
