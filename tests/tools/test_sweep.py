@@ -241,10 +241,12 @@ def test_the_lag_study_table_is_the_committed_sweep():
     assert table in doc
 
 
-def test_every_csv_of_the_lag_study_is_the_main_tables_code_version():
-    """The study's other grids (channels, jitter, ablations, env2, the MovingAI map) were made by the code version
-    that made the main table, and docs/lag-study.md's env2 and ablation cells (SR, makespan: means over seeds)
-    are theirs."""
+def test_every_csv_of_the_lag_study_is_one_code_version_whose_cells_the_doc_quotes():
+    """Each of the study's other grids (channels, jitter, ablations, env2, the MovingAI map) was made by one code
+    version: the main table's, or the one docs/lag-study.md names as having made them (the main table's code
+    with loops compiled to the same bits; that both make the same runs is what the re-runs below check, rows of
+    the main table and of the other tables alike). docs/lag-study.md's env2 and ablation cells (SR, makespan:
+    means over seeds) are theirs."""
     from statistics import mean
 
     from voronav.world.provenance import versions_of
@@ -254,7 +256,10 @@ def test_every_csv_of_the_lag_study_is_the_main_tables_code_version():
     main = versions_of(read_rows(repo / "docs" / "lag-sweep.csv"))
     for name in ("channels", "jitter", "ablation", "env2", "movingai"):
         rows = read_rows(repo / "docs" / f"lag-{name}.csv")
-        assert versions_of(rows).keys() == main.keys(), name
+        versions = versions_of(rows)
+        assert len(versions) == 1 and "unknown" not in versions, (name, versions)
+        version = next(iter(versions))
+        assert version in main or f"`{version}`" in doc, (name, version)
         if name in ("ablation", "env2"):
             cells: dict = {}
             for r in rows:
@@ -269,6 +274,21 @@ EXACT_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_leng
                  "messages_delivered", "messages_dropped", "robot_contact", "obstacle_contact")
 
 
+def _rerun_exactly(tmp_path, row: dict) -> None:
+    """Re-run a study's row from its parameters with today's code: the same inputs (run id, digest) and every
+    metric of EXACT_COLUMNS exactly (lockstep runs are deterministic)."""
+    from voronav.tools.sweep import run_point
+
+    point = expand_grid(envs=[row["env"]], agents=[], spacings=[], variants=[row["variant"]],
+                        beacon_delays=[row["beacon_delay_ms"]], resv_delays=[row["resv_delay_ms"]],
+                        jitters=[row["jitter_ms"] or 0.0], losses=[row["loss"]], seeds=[row["seed"]])[0]
+    assert point.run_id == row["run_id"]
+    again = run_point(point, str(tmp_path), False, False)
+    assert again["run_digest"] == row["run_digest"]  # the same inputs
+    for col in EXACT_COLUMNS:
+        assert _parse(str(again[col])) == row[col], (col, again[col], row[col])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("variant, delay, loss, seed", [
     ("commit", 100.0, 0.1, 1),
@@ -277,23 +297,33 @@ EXACT_COLUMNS = ("arrived", "collided", "deadlocked", "success_rate", "path_leng
 ])
 def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path, variant, delay, loss, seed):
     """docs/lag-sweep.csv was made by one version of the code (its rows say which); re-running a few of its rows
-    with today's code gives every metric exactly (lockstep runs are deterministic). When this fails the study is
-    stale: re-make it (`voronav sweep`, see docs/lag-study.md) rather than editing the expectation."""
-    from voronav.tools.sweep import run_point
+    with today's code gives every metric exactly. When this fails the study is stale: re-make it (`voronav
+    sweep`, see docs/lag-study.md) rather than editing the expectation."""
     from voronav.world.provenance import versions_of
 
     repo = Path(__file__).resolve().parents[2]
     rows = read_rows(repo / "docs" / "lag-sweep.csv")
     assert len(versions_of(rows)) == 1 and "unknown" not in versions_of(rows)  # one code version made it all
-    row = next(r for r in rows if r["variant"] == variant and r["beacon_delay_ms"] == delay and r["loss"] == loss
-               and r["seed"] == seed)
-    point = expand_grid(envs=[row["env"]], agents=[], spacings=[], variants=[row["variant"]],
-                        delays=[row["beacon_delay_ms"]], losses=[row["loss"]], seeds=[row["seed"]])[0]
-    assert point.run_id == row["run_id"]
-    again = run_point(point, str(tmp_path), False, False)
-    assert again["run_digest"] == row["run_digest"]  # the same inputs
-    for col in EXACT_COLUMNS:
-        assert _parse(str(again[col])) == row[col], (col, again[col], row[col])
+    _rerun_exactly(tmp_path, next(r for r in rows if r["variant"] == variant and r["beacon_delay_ms"] == delay
+                                  and r["loss"] == loss and r["seed"] == seed))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, variant, beacon, resv, jitter, seed", [
+    ("jitter", "full", 100.0, 100.0, 50.0, 1),  # rows that take seconds, not minutes
+    ("channels", "commit", 0.0, 500.0, 0.0, 0),
+    ("env2", "full", 0.0, 0.0, 0.0, 0),
+])
+def test_a_row_of_the_lag_studys_other_tables_comes_out_the_same_with_todays_code(tmp_path, name, variant, beacon,
+                                                                                  resv, jitter, seed):
+    """The other tables of the study (made by the version docs/lag-study.md names, when it is not the main
+    table's) re-run exactly with today's code too: with the re-runs of the main table's rows, one behaviour made
+    the whole study."""
+    repo = Path(__file__).resolve().parents[2]
+    rows = read_rows(repo / "docs" / f"lag-{name}.csv")
+    _rerun_exactly(tmp_path, next(r for r in rows if r["variant"] == variant and r["beacon_delay_ms"] == beacon
+                                  and r["resv_delay_ms"] == resv and (r["jitter_ms"] or 0.0) == jitter
+                                  and r["seed"] == seed))
 
 
 @pytest.mark.slow
