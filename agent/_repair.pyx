@@ -224,8 +224,8 @@ def clip_box(const double[:, ::1] normals, const double[::1] offsets, double xmi
                 q += 1
         cur = nxt
         m = q
-        if m < 3:
-            return buf[cur, :m].copy()
+        if m < 3:  # nothing left to clip
+            break
     return buf[cur, :m].copy()
 
 
@@ -241,19 +241,16 @@ def aim_samples(const double[::1] x, const double[::1] y, Py_ssize_t progress, c
     cdef double arc = 0.0
     if n <= 0:
         return out[:0]
-    while j < m and marks[j] <= arc:  # marks at or before the first sample
-        if q == 0 or o[q - 1] != 0:
-            o[q] = 0
-            q += 1
-        j += 1
-    while j < m and i + 1 < n:
-        i += 1
-        arc = arc + hypot(x[progress + i] - x[progress + i - 1], y[progress + i] - y[progress + i - 1])
+    while True:  # sample i is where every mark not yet found that its arc reaches is found
         while j < m and marks[j] <= arc:
             if q == 0 or o[q - 1] != i:
                 o[q] = i
                 q += 1
             j += 1
+        if j >= m or i + 1 >= n:
+            break
+        i += 1
+        arc = arc + hypot(x[progress + i] - x[progress + i - 1], y[progress + i] - y[progress + i - 1])
     while arc < aim_length and i + 1 < n:  # the last sample counts when the rest of the path is shorter
         i += 1
         arc = arc + hypot(x[progress + i] - x[progress + i - 1], y[progress + i] - y[progress + i - 1])
