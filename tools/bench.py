@@ -269,16 +269,6 @@ def _cpu_s() -> tuple[float, float]:
     return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
 
 
-def _mem_available_mb() -> float | None:
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) / 1024.0
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
 class _MemoryGuard:
     """Interrupts the current fleet run (SIGINT to this process, which run_fleet handles by stopping the
     world, then every child) when the machine's available memory falls below ``floor_mb``: better a reported
@@ -287,20 +277,24 @@ class _MemoryGuard:
     def __init__(self, floor_mb: float) -> None:
         import threading
 
+        from voronav.tools.orchestrator import mem_available_mb
+
         self.floor_mb = floor_mb
         self.tripped: float | None = None  # MemAvailable (MB) when it fired
         self.lowest: float | None = None
         self._stop = threading.Event()
         self._thread = None
-        if floor_mb > 0 and threading.current_thread() is threading.main_thread() and _mem_available_mb():
+        if floor_mb > 0 and threading.current_thread() is threading.main_thread() and mem_available_mb():
             self._thread = threading.Thread(target=self._watch, daemon=True)
             self._thread.start()
 
     def _watch(self) -> None:
         import signal
 
+        from voronav.tools.orchestrator import mem_available_mb
+
         while not self._stop.wait(0.5):
-            avail = _mem_available_mb()
+            avail = mem_available_mb()
             if avail is None:
                 continue
             self.lowest = avail if self.lowest is None else min(self.lowest, avail)

@@ -113,10 +113,38 @@ ZENOH_THREADS = {"zenoh": None,
                         "tx: (handover: app), rx: (handover: app), net: (handover: app))"}
 
 
-def child_env(zenoh_threads: str = "zenoh") -> dict[str, str]:
-    """The children's environment: one BLAS thread each (N processes on few cores; also less memory), and a
+def mem_available_mb() -> float | None:
+    """The machine's available memory (MB, /proc/meminfo's MemAvailable); None where it cannot be read."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+FIELD_CACHE_MB = (8.0, 48.0)  # a robot process's cache of repaired goal fields: at least, at most (MB)
+FIELD_CACHE_SHARE = 0.25  # the share of the machine's available memory all robot processes' caches may take
+
+
+def field_cache_mb(agents: int | None, available_mb: float | None) -> float:
+    """The cap on each robot process's cache of goal fields around blocked regions (MB) for a fleet of
+    ``agents`` processes on a machine with ``available_mb`` free: a quarter of the free memory shared among the
+    robots, within 8..48 MB (500 processes at the 48 MB that suits 60 of them are the whole 24 GB machine).
+    The cap only decides how often a field is computed again; a robot's moves are the same under any cap."""
+    lo, hi = FIELD_CACHE_MB
+    if not agents or available_mb is None:
+        return hi
+    return min(hi, max(lo, int(FIELD_CACHE_SHARE * available_mb / agents * 10) / 10))  # down to 0.1 MB
+
+
+def child_env(zenoh_threads: str = "zenoh", agents: int | None = None) -> dict[str, str]:
+    """The children's environment: one BLAS thread each (N processes on few cores; also less memory), a
     fixed glibc mmap threshold so that the planner's large temporaries go back to the OS when freed (the
-    dynamic threshold would keep them in the heap of every robot process)."""
+    dynamic threshold would keep them in the heap of every robot process), and a cap on each robot process's
+    cache of goal fields that follows the fleet's size (``agents`` robot processes; see
+    :func:`field_cache_mb`). A value already in the environment wins."""
     env = dict(os.environ)
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
@@ -124,7 +152,7 @@ def child_env(zenoh_threads: str = "zenoh") -> dict[str, str]:
     env.setdefault("MALLOC_ARENA_MAX", "2")
     # a robot process keeps at most this many MB of goal fields around blocked regions (its own unblocked field
     # is kept regardless): hundreds of processes must not each grow to the in-process runner's 512 MB
-    env.setdefault("VORONAV_FIELD_CACHE_MB", "48")
+    env.setdefault("VORONAV_FIELD_CACHE_MB", f"{field_cache_mb(agents, mem_available_mb() if agents else None):g}")
     if ZENOH_THREADS[zenoh_threads] is not None:
         env.setdefault("ZENOH_RUNTIME", ZENOH_THREADS[zenoh_threads])
     return env
@@ -169,10 +197,11 @@ class FleetRun:
 class Children:
     """The spawned processes, by name; ended by pid."""
 
-    def __init__(self, logs: Path, zenoh_threads: str = "zenoh") -> None:
+    def __init__(self, logs: Path, zenoh_threads: str = "zenoh", agents: int | None = None) -> None:
         if zenoh_threads not in ZENOH_THREADS:
             raise ValueError(f"zenoh threads {zenoh_threads!r} is not one of {', '.join(ZENOH_THREADS)}")
         self.zenoh_threads = zenoh_threads
+        self.agents = agents  # the fleet's robot processes (sizes their field caches; see child_env)
         self.procs: dict[str, subprocess.Popen] = {}
         self.exited: list[tuple[str, subprocess.Popen]] = []  # restarted children's earlier processes
         self.logs = logs
@@ -190,7 +219,8 @@ class Children:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 # PARENT_ENV: a child whose orchestrator dies stops within seconds, and it retries
                                 # connecting to the router (which exists) until its start timeout
-                                env={**child_env(self.zenoh_threads), PARENT_ENV: str(os.getpid()), **(env or {})},
+                                env={**child_env(self.zenoh_threads, self.agents), PARENT_ENV: str(os.getpid()),
+                                     **(env or {})},
                                 start_new_session=True)
         self.procs[name] = proc
         return proc
@@ -337,7 +367,7 @@ def run_fleet(sc: Scenario, opts: FleetOptions, *, on_progress: Callable[[Progre
     subs = [session.declare_subscriber(keys.result, on_result),
             session.declare_subscriber(keys.progress, on_prog),
             session.liveliness().declare_subscriber(keys.alive_agents, on_alive)]
-    children = Children(logs, opts.zenoh_threads)
+    children = Children(logs, opts.zenoh_threads, agents=n)
     forked = uses_host(opts.agent_host, n)
     host_pids: dict[int, int] = {}
     interrupted = StopSignal().install()  # its handler only sets a flag: a burst of signals cannot hang it
