@@ -22,6 +22,7 @@ to be cached), so runs stay deterministic. Results are cached per (goal, blocked
 from __future__ import annotations
 
 import os
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -119,28 +120,74 @@ def encode_hops(fwd_indptr: np.ndarray, fwd_indices: np.ndarray, states: np.ndar
     return hop
 
 
+@dataclass(frozen=True)
+class _Changes:
+    """A repaired field kept as its changes to the unblocked field it was repaired from: the states whose cost or
+    next state differ (a denied corridor's shadow, a tenth or two of the states), 9 bytes each instead of 5 bytes
+    for every state. :meth:`field` gives back the very arrays."""
+
+    base: CostToGo
+    index: np.ndarray  # int32: the states that differ
+    cost: np.ndarray  # float32: their costs
+    hop: np.ndarray  # uint8: their hops
+    goal_states: np.ndarray
+    blocked_key: tuple
+
+    @staticmethod
+    def of(field: CostToGo, base: CostToGo) -> _Changes:
+        index = np.flatnonzero((field.cost != base.cost) | (field.hop != base.hop)).astype(np.int32)
+        return _Changes(base, index, field.cost[index], field.hop[index], field.goal_states, field.blocked_key)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.index.nbytes + self.cost.nbytes + self.hop.nbytes + self.goal_states.nbytes)
+
+    def field(self) -> CostToGo:
+        b = self.base
+        cost, hop = b.cost.copy(), b.hop.copy()
+        cost[self.index] = self.cost
+        hop[self.index] = self.hop
+        return CostToGo(b.goal, self.goal_states, cost, hop, b.fwd_indptr, b.fwd_indices, self.blocked_key)
+
+
 class FieldCache:
     """Cost-to-go fields kept for reuse, least recently used first out, within ``max_bytes`` and ``max_items``.
     One cache can serve every robot of a process (the in-process runner has hundreds): its size is set by
-    memory, not by how many robots share it."""
+    memory, not by how many robots share it.
+
+    A field put with the unblocked field it was repaired from (``base``) is kept as its changes to it when they
+    are smaller (:class:`_Changes`: a tenth to a third of the bytes), and made whole again when asked for; a
+    field someone still holds (a robot's current field) is found as it is, without a copy, whether or not it is
+    still among the kept ones. Every field given out is the one that was put, to the last bit."""
 
     def __init__(self, *, max_bytes: int | None = None, max_items: int | None = None) -> None:
         self.max_bytes = max_bytes
         self.max_items = max_items
-        self._items: OrderedDict[tuple, CostToGo] = OrderedDict()
+        self._items: OrderedDict[tuple, CostToGo | _Changes] = OrderedDict()
+        self._live: weakref.WeakValueDictionary[tuple, CostToGo] = weakref.WeakValueDictionary()
         self.nbytes = 0
 
     def get(self, key: tuple) -> CostToGo | None:
-        hit = self._items.get(key)
-        if hit is not None:
+        item = self._items.get(key)
+        if item is not None:
             self._items.move_to_end(key)
-        return hit
+        live = self._live.get(key)
+        if live is not None or not isinstance(item, _Changes):
+            return live if live is not None else item
+        field = self._live[key] = item.field()
+        return field
 
-    def put(self, key: tuple, field: CostToGo) -> None:
+    def put(self, key: tuple, field: CostToGo, base: CostToGo | None = None) -> None:
         if key in self._items:
             return
-        self._items[key] = field
-        self.nbytes += field.nbytes
+        item: CostToGo | _Changes = field
+        if base is not None and base is not field:
+            changes = _Changes.of(field, base)
+            if changes.nbytes < field.nbytes:
+                item = changes
+        self._live[key] = field
+        self._items[key] = item
+        self.nbytes += item.nbytes
         while len(self._items) > 1 and ((self.max_items is not None and len(self._items) > self.max_items) or
                                         (self.max_bytes is not None and self.nbytes > self.max_bytes)):
             _, old = self._items.popitem(last=False)
@@ -218,14 +265,17 @@ class Planner:
         lat = self.lattice
         blocked_key = tuple(g.wkb for g in blocked) + ((None,) + tuple(g.wkb for g in then) if then else ())
         key = (lat.key or id(lat), round(goal_xy[0], 6), round(goal_xy[1], 6), tolerance, blocked_key)
-        hit = self._cache.get(key) or self._bases.get(key)
+        hit = self._bases.get(key) or self._cache.get(key)
         if hit is not None:
             return hit
+        base = None
         if then:
             parent = self.cost_to_go(goal_xy, blocked, tolerance)
             ctg = self.repair(parent, self.blocked_states(blocked + then), blocked_key)
+            base = self.cost_to_go(goal_xy, tolerance=tolerance)
         elif blocked:
-            ctg = self.repair(self.cost_to_go(goal_xy, tolerance=tolerance), self.blocked_states(blocked), blocked_key)
+            base = self.cost_to_go(goal_xy, tolerance=tolerance)
+            ctg = self.repair(base, self.blocked_states(blocked), blocked_key)
         else:
             goals = lat.goal_states(goal_xy[0], goal_xy[1], tolerance)
             if goals.size == 0:
@@ -234,7 +284,7 @@ class Planner:
                                      return_predecessors=True)
             ctg = self._field(goal_xy, goals, dist, pred, blocked_key)
             self._bases[key] = ctg
-        self._cache.put(key, ctg)
+        self._cache.put(key, ctg, base)
         return ctg
 
     def fresh_cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None

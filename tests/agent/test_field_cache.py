@@ -1,0 +1,63 @@
+"""The field cache keeps repaired fields as their changes to the unblocked field and gives back the very arrays."""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+
+from voronav.agent.planner import FieldCache, Planner
+from voronav.world.corridors import detect_corridors
+from voronav.world.environments import builtin_map
+
+GOAL = (12.0, 2.0)
+
+
+def _bits(field) -> tuple[bytes, bytes]:
+    return field.cost.tobytes(), field.hop.tobytes()
+
+
+def test_a_repaired_field_comes_back_to_the_last_bit_from_a_fraction_of_its_bytes(env1_lattice) -> None:
+    corridors = detect_corridors(builtin_map("env1"), 0.3)
+    cache = FieldCache(max_bytes=64 * 2**20)
+    planner = Planner(env1_lattice, cache=cache)
+    reference = Planner(env1_lattice, cache_size=100)  # a private cache of whole fields
+    base = planner.cost_to_go(GOAL)
+    full = base.nbytes
+    want = {}
+    for c in corridors:
+        got = planner.cost_to_go(GOAL, blocked=(c.polygon,))
+        want[c.id] = _bits(reference.cost_to_go(GOAL, blocked=(c.polygon,)))
+        assert _bits(got) == want[c.id]
+        del got
+    gc.collect()  # nobody holds the repaired fields now: the cache has only their changes
+    kept = cache.nbytes - full
+    assert 0 < kept < 0.5 * full * len(corridors)
+    for c in corridors:
+        again = planner.cost_to_go(GOAL, blocked=(c.polygon,))
+        assert _bits(again) == want[c.id]
+        assert again.blocked_key == (c.polygon.wkb,) and np.array_equal(again.goal_states, base.goal_states)
+        # asked again while it is held: the same object, no copy
+        assert planner.cost_to_go(GOAL, blocked=(c.polygon,)) is again
+
+
+def test_a_field_still_held_is_found_after_the_cache_let_it_go(env1_lattice) -> None:
+    corridors = detect_corridors(builtin_map("env1"), 0.3)
+    cache = FieldCache(max_items=2)
+    planner = Planner(env1_lattice, cache=cache)
+    held = planner.cost_to_go(GOAL, blocked=(corridors[0].polygon,))
+    for c in corridors[1:4]:
+        planner.cost_to_go(GOAL, blocked=(c.polygon,))
+    assert len(cache) == 2 and not any(k[-1] == held.blocked_key for k in cache._items)  # let go
+    assert planner.cost_to_go(GOAL, blocked=(corridors[0].polygon,)) is held
+
+
+def test_changes_bigger_than_the_field_are_kept_whole(env1_lattice) -> None:
+    planner = Planner(env1_lattice, cache_size=4)
+    base = planner.cost_to_go(GOAL)
+    cache = FieldCache(max_items=4)
+    other = Planner(env1_lattice, cache_size=1).cost_to_go((12.0, 40.0))  # another goal: every cost differs
+    cache.put(("far",), other, base)
+    assert cache.nbytes == other.nbytes
+    assert cache.get(("far",)) is other
+    assert cache.get(("missing",)) is None
