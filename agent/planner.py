@@ -134,8 +134,13 @@ class _Changes:
     blocked_key: tuple
 
     @staticmethod
-    def of(field: CostToGo, base: CostToGo) -> _Changes:
-        index = np.flatnonzero((field.cost != base.cost) | (field.hop != base.hop)).astype(np.int32)
+    def of(field: CostToGo, base: CostToGo, touched: np.ndarray | None = None) -> _Changes:
+        """``field``'s changes to ``base``; ``touched``: the only states that can differ (a repair's), if known."""
+        if touched is None:
+            index = np.flatnonzero((field.cost != base.cost) | (field.hop != base.hop)).astype(np.int32)
+        else:
+            index = touched[(field.cost[touched] != base.cost[touched]) |
+                            (field.hop[touched] != base.hop[touched])].astype(np.int32)
         return _Changes(base, index, field.cost[index], field.hop[index], field.goal_states, field.blocked_key)
 
     @property
@@ -177,12 +182,15 @@ class FieldCache:
         field = self._live[key] = item.field()
         return field
 
-    def put(self, key: tuple, field: CostToGo, base: CostToGo | None = None) -> None:
+    def put(self, key: tuple, field: CostToGo, base: CostToGo | None = None, touched: np.ndarray | None = None
+            ) -> None:
+        """Keep ``field``; with ``base``, as its changes to it if they are smaller (``touched``: the states that
+        can differ, when the caller knows them)."""
         if key in self._items:
             return
         item: CostToGo | _Changes = field
         if base is not None and base is not field:
-            changes = _Changes.of(field, base)
+            changes = _Changes.of(field, base, touched)
             if changes.nbytes < field.nbytes:
                 item = changes
         self._live[key] = field
@@ -268,14 +276,14 @@ class Planner:
         hit = self._bases.get(key) or self._cache.get(key)
         if hit is not None:
             return hit
-        base = None
+        base, touched = None, None
         if then:
             parent = self.cost_to_go(goal_xy, blocked, tolerance)
             ctg = self.repair(parent, self.blocked_states(blocked + then), blocked_key)
             base = self.cost_to_go(goal_xy, tolerance=tolerance)
         elif blocked:
             base = self.cost_to_go(goal_xy, tolerance=tolerance)
-            ctg = self.repair(base, self.blocked_states(blocked), blocked_key)
+            ctg, touched = self._repair(base, self.blocked_states(blocked), blocked_key)
         else:
             goals = lat.goal_states(goal_xy[0], goal_xy[1], tolerance)
             if goals.size == 0:
@@ -284,7 +292,7 @@ class Planner:
                                      return_predecessors=True)
             ctg = self._field(goal_xy, goals, dist, pred, blocked_key)
             self._bases[key] = ctg
-        self._cache.put(key, ctg, base)
+        self._cache.put(key, ctg, base, touched)
         return ctg
 
     def fresh_cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None
@@ -311,10 +319,16 @@ class Planner:
         """``base`` with the states of ``mask`` blocked (no edge enters or leaves them), searching only the states
         whose best path in ``base`` touches a blocked state (see the module docstring). ``mask`` includes what
         ``base`` itself was blocked around (its goal states are sources whether blocked or not)."""
+        return self._repair(base, mask, blocked_key)[0]
+
+    def _repair(self, base: CostToGo, mask: np.ndarray, blocked_key: tuple) -> tuple[CostToGo, np.ndarray]:
+        """:meth:`repair`, and the states it searched again: the only ones whose cost or next state can differ
+        from ``base``'s."""
         lat = self.lattice
         cost0 = base.cost
         seeds = np.flatnonzero(mask & np.isfinite(cost0))
         cost, hop = cost0.copy(), base.hop.copy()
+        affected = seeds[:0]
         if seeds.size:
             affected = self._subtrees(base, seeds, mask)
             cost[affected] = np.inf
@@ -324,7 +338,8 @@ class Planner:
             if redo.size:
                 got, nxt = self._search(redo, cost, mask)
                 hop[got] = encode_hops(lat.fwd_indptr, lat.fwd_indices, got, nxt)
-        return CostToGo(base.goal, base.goal_states, cost, hop, lat.fwd_indptr, lat.fwd_indices, blocked_key)
+        field_ = CostToGo(base.goal, base.goal_states, cost, hop, lat.fwd_indptr, lat.fwd_indices, blocked_key)
+        return field_, affected
 
     def _search(self, redo: np.ndarray, cost: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Dijkstra over the states ``redo`` (cost inf in ``cost`` now), seeded from the known states (finite cost,

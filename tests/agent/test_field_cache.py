@@ -61,3 +61,17 @@ def test_changes_bigger_than_the_field_are_kept_whole(env1_lattice) -> None:
     assert cache.nbytes == other.nbytes
     assert cache.get(("far",)) is other
     assert cache.get(("missing",)) is None
+
+
+def test_the_changes_from_a_repairs_searched_states_are_all_the_changes(env1_lattice) -> None:
+    from voronav.agent.planner import _Changes
+
+    corridors = detect_corridors(builtin_map("env1"), 0.3)
+    planner = Planner(env1_lattice, cache_size=4)
+    base = planner.cost_to_go(GOAL)
+    for c in corridors:
+        field, touched = planner._repair(base, planner.blocked_states((c.polygon,)), (c.polygon.wkb,))
+        every, hinted = _Changes.of(field, base), _Changes.of(field, base, touched)
+        assert touched.size >= every.index.size > 0
+        assert np.array_equal(np.sort(hinted.index), every.index)
+        assert _bits(hinted.field()) == _bits(field) == _bits(every.field())
