@@ -61,6 +61,23 @@ def _preload() -> None:
     import voronav.tools.cli  # noqa: F401
 
 
+def size_field_cache(robots: int) -> float | None:
+    """A host (or a lone agent) started by hand, e.g. another machine's share of a fleet, sizes its robots'
+    caches of repaired fields as the orchestrator does (:func:`voronav.tools.orchestrator.field_cache_mb`): by
+    the ``robots`` it serves and this machine's free memory, unless ``VORONAV_FIELD_CACHE_MB`` is set (the
+    orchestrator sets it for the processes it starts); else every robot would keep the 512 MB meant for one
+    in-process runner. The cap in MB, or None when the environment's stands."""
+    if "VORONAV_FIELD_CACHE_MB" in os.environ:
+        return None
+    from voronav.agent.planner import SHARED_FIELDS
+    from voronav.tools.orchestrator import field_cache_mb, mem_available_mb
+
+    mb = field_cache_mb(robots, mem_available_mb())
+    os.environ["VORONAV_FIELD_CACHE_MB"] = f"{mb:g}"
+    SHARED_FIELDS.max_bytes = int(mb * 2**20)
+    return mb
+
+
 def _child(robot: int, agent_args: list[str], logs: Path, creds: dict[str, list[str]], host: int,
            ready: tuple[int, int]) -> None:
     """In the forked process: become robot ``robot`` (never returns)."""
@@ -104,6 +121,7 @@ def serve_agents(robots: list[int], agent_args: list[str], logs: Path, *, log=pr
     logs.mkdir(parents=True, exist_ok=True)
     creds = json.loads(os.environ.get(CREDENTIALS_ENV) or "{}")
     _preload()
+    size_field_cache(len(robots))
     sys.stdout.flush()
     sys.stderr.flush()
     gc.collect()

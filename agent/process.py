@@ -21,7 +21,7 @@ import time
 import zenoh
 
 from voronav.agent.core import build_agent_core
-from voronav.agent.host import notify_ready
+from voronav.agent.host import notify_ready, size_field_cache
 from voronav.agent.stepper import AgentStepper
 from voronav.world.bus import BusError, Inbox, fetch_run_info, is_result_of, open_session, start_retry_until
 from voronav.world.defaults import WORLD_WAIT
@@ -234,6 +234,8 @@ class AgentShell:
 def run_agent(robot: int, run: str, connect: str, *, timeout: float = WORLD_WAIT,
               stop: threading.Event | None = None, log=print) -> int:
     """The agent process's main: exit code 0 at the run's end, 2 when it cannot join the run."""
+    size_field_cache(1)  # one robot in a process of its own, started by hand: a robot process's cache (48 MB),
+    # not the 512 MB an in-process runner shares among hundreds (a forked or orchestrated robot has it set)
     keys = Keys(run)
     with open_session(connect, retry_until=start_retry_until(timeout), stop=stop) as session:
         try:

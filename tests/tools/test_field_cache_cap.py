@@ -3,6 +3,7 @@ orchestrator hands its children; no process is started)."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 
 import pytest
@@ -53,3 +54,20 @@ def test_every_child_of_a_fleet_gets_the_fleets_cap(monkeypatch, tmp_path) -> No
 def test_a_bad_thread_setting_is_refused_by_name(tmp_path) -> None:
     with pytest.raises(ValueError, match="zenoh threads 'many'"):
         Children(tmp_path, "many", agents=10)
+
+
+def test_a_host_started_by_hand_sizes_its_robots_caches_by_the_robots_it_serves(monkeypatch) -> None:
+    from voronav.agent import host
+    from voronav.agent.planner import SHARED_FIELDS
+
+    monkeypatch.setattr(SHARED_FIELDS, "max_bytes", SHARED_FIELDS.max_bytes)  # restored after the test
+    monkeypatch.setattr(orchestrator, "mem_available_mb", lambda: 16_000.0)
+    monkeypatch.setenv("VORONAV_FIELD_CACHE_MB", "0")  # recorded: the environment is restored after the test
+    monkeypatch.delenv("VORONAV_FIELD_CACHE_MB")
+    assert host.size_field_cache(1) == 48.0  # a lone `voronav agent`: a robot process's cache
+    monkeypatch.delenv("VORONAV_FIELD_CACHE_MB")
+    assert host.size_field_cache(250) == 16.0
+    assert SHARED_FIELDS.max_bytes == 16 * 2**20
+    assert os.environ["VORONAV_FIELD_CACHE_MB"] == "16"  # and its forked robots inherit it
+    monkeypatch.setenv("VORONAV_FIELD_CACHE_MB", "40")  # the orchestrator's hosts get it set: it stands
+    assert host.size_field_cache(250) is None and SHARED_FIELDS.max_bytes == 16 * 2**20
