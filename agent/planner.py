@@ -24,7 +24,8 @@ from __future__ import annotations
 import os
 import weakref
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from dataclasses import field as _field
 
 import numpy as np
 import shapely
@@ -69,6 +70,11 @@ class CostToGo:
     fwd_indptr: np.ndarray  # the lattice's forward edges (shared, not copied)
     fwd_indices: np.ndarray
     blocked_key: tuple = ()
+    # a replan's field (see Planner.cost_to_go's ``then``) holds the field of what lasts it was repaired from, so
+    # that the next replan finds that one as it is, not made whole again from the cache's changes
+    parent: CostToGo | None = _field(default=None, repr=False, compare=False)
+    # a repaired field's states that can differ from the unblocked field (None: not known), what the cache keeps
+    touched: np.ndarray | None = _field(default=None, repr=False, compare=False)
 
     def reachable(self, s: int) -> bool:
         return bool(np.isfinite(self.cost[s]))
@@ -152,7 +158,8 @@ class _Changes:
         cost, hop = b.cost.copy(), b.hop.copy()
         cost[self.index] = self.cost
         hop[self.index] = self.hop
-        return CostToGo(b.goal, self.goal_states, cost, hop, b.fwd_indptr, b.fwd_indices, self.blocked_key)
+        return CostToGo(b.goal, self.goal_states, cost, hop, b.fwd_indptr, b.fwd_indices, self.blocked_key,
+                        touched=self.index)
 
 
 class FieldCache:
@@ -160,15 +167,17 @@ class FieldCache:
     One cache can serve every robot of a process (the in-process runner has hundreds): its size is set by
     memory, not by how many robots share it.
 
-    A field put with the unblocked field it was repaired from (``base``) is kept as its changes to it when they
-    are smaller (:class:`_Changes`: a tenth to a third of the bytes), and made whole again when asked for; a
-    field someone still holds (a robot's current field) is found as it is, without a copy, whether or not it is
-    still among the kept ones. Every field given out is the one that was put, to the last bit."""
+    A field put with the unblocked field it was repaired from (``base``) is kept whole until the cache runs out
+    of room; then, oldest first, it is kept as its changes to that field when they are smaller (:class:`_Changes`:
+    a tenth to a third of the bytes), and made whole again when asked for; only then are fields let go. A field
+    someone still holds (a robot's current field) is found as it is, without a copy, whether or not it is still
+    among the kept ones. Every field given out is the one that was put, to the last bit."""
 
     def __init__(self, *, max_bytes: int | None = None, max_items: int | None = None) -> None:
         self.max_bytes = max_bytes
         self.max_items = max_items
         self._items: OrderedDict[tuple, CostToGo | _Changes] = OrderedDict()
+        self._shrinkable: OrderedDict[tuple, CostToGo] = OrderedDict()  # key -> base of a field kept whole
         self._live: weakref.WeakValueDictionary[tuple, CostToGo] = weakref.WeakValueDictionary()
         self.nbytes = 0
 
@@ -182,27 +191,41 @@ class FieldCache:
         field = self._live[key] = item.field()
         return field
 
-    def put(self, key: tuple, field: CostToGo, base: CostToGo | None = None, touched: np.ndarray | None = None
-            ) -> None:
-        """Keep ``field``; with ``base``, as its changes to it if they are smaller (``touched``: the states that
-        can differ, when the caller knows them)."""
+    def put(self, key: tuple, field: CostToGo, base: CostToGo | None = None) -> None:
+        """Keep ``field``; with ``base``, it may be kept as its changes to it once room runs out (the states that
+        can differ: ``field.touched`` when the field knows them)."""
         if key in self._items:
             return
-        item: CostToGo | _Changes = field
-        if base is not None and base is not field:
-            changes = _Changes.of(field, base, touched)
-            if changes.nbytes < field.nbytes:
-                item = changes
         self._live[key] = field
-        self._items[key] = item
-        self.nbytes += item.nbytes
+        self._items[key] = field
+        self.nbytes += field.nbytes
+        if base is not None and base is not field:
+            self._shrinkable[key] = base
         while len(self._items) > 1 and ((self.max_items is not None and len(self._items) > self.max_items) or
                                         (self.max_bytes is not None and self.nbytes > self.max_bytes)):
-            _, old = self._items.popitem(last=False)
+            if self.max_bytes is not None and self.nbytes > self.max_bytes and self._shrinkable:
+                old_key, old_base = self._shrinkable.popitem(last=False)
+                whole = self._items[old_key]
+                changes = _Changes.of(whole, old_base, whole.touched)
+                if changes.nbytes < whole.nbytes:
+                    self._items[old_key] = changes
+                    self.nbytes += changes.nbytes - whole.nbytes
+                continue
+            old_key, old = self._items.popitem(last=False)
+            self._shrinkable.pop(old_key, None)
             self.nbytes -= old.nbytes
 
     def __len__(self) -> int:
         return len(self._items)
+
+
+def _union(a: np.ndarray | None, b: np.ndarray, n: int) -> np.ndarray | None:
+    """The states of ``a`` and then those of ``b`` not in ``a`` (``n``: the lattice's states); None if ``a`` is."""
+    if a is None:
+        return None
+    seen = np.zeros(n, bool)
+    seen[a] = True
+    return np.concatenate([a, b[~seen[b]]])
 
 
 def _shared_budget() -> int:
@@ -276,14 +299,17 @@ class Planner:
         hit = self._bases.get(key) or self._cache.get(key)
         if hit is not None:
             return hit
-        base, touched = None, None
+        base = None
         if then:
             parent = self.cost_to_go(goal_xy, blocked, tolerance)
-            ctg = self.repair(parent, self.blocked_states(blocked + then), blocked_key)
             base = self.cost_to_go(goal_xy, tolerance=tolerance)
+            ctg, searched = self._repair(parent, self.blocked_states(blocked + then), blocked_key)
+            ctg = replace(ctg, parent=parent, touched=_union(parent.touched, searched, lat.n_states)
+                          if parent is not base else searched)
         elif blocked:
             base = self.cost_to_go(goal_xy, tolerance=tolerance)
-            ctg, touched = self._repair(base, self.blocked_states(blocked), blocked_key)
+            ctg, searched = self._repair(base, self.blocked_states(blocked), blocked_key)
+            ctg = replace(ctg, touched=searched)
         else:
             goals = lat.goal_states(goal_xy[0], goal_xy[1], tolerance)
             if goals.size == 0:
@@ -292,7 +318,7 @@ class Planner:
                                      return_predecessors=True)
             ctg = self._field(goal_xy, goals, dist, pred, blocked_key)
             self._bases[key] = ctg
-        self._cache.put(key, ctg, base, touched)
+        self._cache.put(key, ctg, base)
         return ctg
 
     def fresh_cost_to_go(self, goal_xy: tuple[float, float], blocked: tuple = (), tolerance: float | None = None

@@ -103,8 +103,8 @@ def _bench_denials(scenario, lat, runs: int, say) -> dict:
     """Case 3: the goal field around a denied corridor, by a fresh Dijkstra over the masked lattice (the code
     before the repair) and by the repair of the unblocked field, for each corridor and ``runs`` goals; medians
     of each and of the per-case ratio, and the share of states the repair searched. Then a replan while the
-    denial lasts (a yield's disk at the robot's start added): fresh against the repair of the cached denial
-    field."""
+    denial lasts (a yield's disk at the robot's start added): fresh against the repair of the denial field
+    (held, as the robot holds the field it drives on)."""
     from voronav.world.corridors import scenario_corridors
 
     corridors = scenario_corridors(scenario)
@@ -127,7 +127,7 @@ def _bench_denials(scenario, lat, runs: int, say) -> dict:
             fresh = planner.fresh_cost_to_go(goal, blocked, tolerance=scenario.goal_tolerance)
             fresh_t.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            planner.cost_to_go(goal, blocked, tolerance=scenario.goal_tolerance)
+            denial = planner.cost_to_go(goal, blocked, tolerance=scenario.goal_tolerance)  # the robot drives on it
             repair_t.append(time.perf_counter() - t0)
             ratios.append(fresh_t[-1] / repair_t[-1])
             # a replan while the denial lasts: a yield's disk beside the robot, on top of the cached denial field
@@ -139,6 +139,7 @@ def _bench_denials(scenario, lat, runs: int, say) -> dict:
             planner.cost_to_go(goal, blocked, tolerance=scenario.goal_tolerance, then=disk)
             replan_t.append(time.perf_counter() - t0)
             replan_ratios.append(replan_fresh_t[-1] / replan_t[-1])
+            del denial
             changed = np.isfinite(base.cost) & (fresh.cost != base.cost)
             shares.append(float(np.count_nonzero(changed)) / max(1, int(np.count_nonzero(np.isfinite(base.cost)))))
     return {"denial_cases": len(ratios), "denial_fresh_s": _median(fresh_t), "denial_repair_s": _median(repair_t),

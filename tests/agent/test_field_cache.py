@@ -19,20 +19,21 @@ def _bits(field) -> tuple[bytes, bytes]:
 
 def test_a_repaired_field_comes_back_to_the_last_bit_from_a_fraction_of_its_bytes(env1_lattice) -> None:
     corridors = detect_corridors(builtin_map("env1"), 0.3)
-    cache = FieldCache(max_bytes=64 * 2**20)
-    planner = Planner(env1_lattice, cache=cache)
     reference = Planner(env1_lattice, cache_size=100)  # a private cache of whole fields
+    full = reference.cost_to_go(GOAL).nbytes
+    cache = FieldCache(max_bytes=3 * full)  # room for three whole fields: the unblocked one and two repaired
+    planner = Planner(env1_lattice, cache=cache)
     base = planner.cost_to_go(GOAL)
-    full = base.nbytes
     want = {}
     for c in corridors:
         got = planner.cost_to_go(GOAL, blocked=(c.polygon,))
         want[c.id] = _bits(reference.cost_to_go(GOAL, blocked=(c.polygon,)))
         assert _bits(got) == want[c.id]
         del got
-    gc.collect()  # nobody holds the repaired fields now: the cache has only their changes
+    gc.collect()  # nobody holds the repaired fields now
+    assert len(corridors) > 3 and len(cache) == 1 + len(corridors)  # all kept: as changes once room ran out
     kept = cache.nbytes - full
-    assert 0 < kept < 0.5 * full * len(corridors)
+    assert 0 < kept < 2 * full < 0.5 * full * len(corridors)
     for c in corridors:
         again = planner.cost_to_go(GOAL, blocked=(c.polygon,))
         assert _bits(again) == want[c.id]
@@ -75,3 +76,30 @@ def test_the_changes_from_a_repairs_searched_states_are_all_the_changes(env1_lat
         assert touched.size >= every.index.size > 0
         assert np.array_equal(np.sort(hinted.index), every.index)
         assert _bits(hinted.field()) == _bits(field) == _bits(every.field())
+
+
+def test_a_replans_field_keeps_the_field_of_what_lasts_at_hand(env1_lattice) -> None:
+    from shapely.geometry import Point
+
+    corridors = detect_corridors(builtin_map("env1"), 0.3)
+    planner = Planner(env1_lattice, cache=FieldCache(max_bytes=64 * 2**20))
+    blocked = (corridors[0].polygon,)
+    first = planner.cost_to_go(GOAL, blocked=blocked, then=(Point(12.0, 30.0).buffer(0.6),))
+    gc.collect()  # nobody else holds the denial's field: the replan's field does
+    second = planner.cost_to_go(GOAL, blocked=blocked, then=(Point(12.0, 31.0).buffer(0.6),))
+    assert first.parent is not None and second.parent is first.parent  # found as it is, not made again
+    assert planner.cost_to_go(GOAL, blocked=blocked) is first.parent
+
+
+def test_a_replans_field_knows_every_state_that_can_differ_from_the_unblocked_one(env1_lattice) -> None:
+    from shapely.geometry import Point
+
+    from voronav.agent.planner import _Changes
+
+    corridors = detect_corridors(builtin_map("env1"), 0.3)
+    planner = Planner(env1_lattice, cache_size=8)
+    base = planner.cost_to_go(GOAL)
+    for c in corridors[:3]:
+        field = planner.cost_to_go(GOAL, blocked=(c.polygon,), then=(Point(12.0, 30.0).buffer(0.6),))
+        assert np.unique(field.touched).size == field.touched.size  # each state once
+        assert np.array_equal(np.sort(_Changes.of(field, base, field.touched).index), _Changes.of(field, base).index)
