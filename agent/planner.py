@@ -169,7 +169,8 @@ class FieldCache:
 
     A field put with the unblocked field it was repaired from (``base``) is kept whole until the cache runs out
     of room; then, oldest first, it is kept as its changes to that field when they are smaller (:class:`_Changes`:
-    a tenth to a third of the bytes), and made whole again when asked for; only then are fields let go. A field
+    a tenth to a third of the bytes), and made whole again when asked for; only then are fields let go. A cache
+    smaller than :data:`EAGER_BELOW` (a robot process's) keeps the changes at once: memory before CPU there. A field
     someone still holds (a robot's current field) is found as it is, without a copy, whether or not it is still
     among the kept ones. Every field given out is the one that was put, to the last bit."""
 
@@ -201,22 +202,31 @@ class FieldCache:
         self.nbytes += field.nbytes
         if base is not None and base is not field:
             self._shrinkable[key] = base
+            if self.max_bytes is not None and self.max_bytes < EAGER_BELOW:  # a robot process's small cache:
+                self._shrink(key)  # memory first, changes at once
         while len(self._items) > 1 and ((self.max_items is not None and len(self._items) > self.max_items) or
                                         (self.max_bytes is not None and self.nbytes > self.max_bytes)):
             if self.max_bytes is not None and self.nbytes > self.max_bytes and self._shrinkable:
-                old_key, old_base = self._shrinkable.popitem(last=False)
-                whole = self._items[old_key]
-                changes = _Changes.of(whole, old_base, whole.touched)
-                if changes.nbytes < whole.nbytes:
-                    self._items[old_key] = changes
-                    self.nbytes += changes.nbytes - whole.nbytes
+                self._shrink(next(iter(self._shrinkable)))
                 continue
             old_key, old = self._items.popitem(last=False)
             self._shrinkable.pop(old_key, None)
             self.nbytes -= old.nbytes
 
+    def _shrink(self, key: tuple) -> None:
+        """Keep the whole field under ``key`` as its changes to its base, if they are smaller."""
+        base = self._shrinkable.pop(key)
+        whole = self._items[key]
+        changes = _Changes.of(whole, base, whole.touched)
+        if changes.nbytes < whole.nbytes:
+            self._items[key] = changes
+            self.nbytes += changes.nbytes - whole.nbytes
+
     def __len__(self) -> int:
         return len(self._items)
+
+
+EAGER_BELOW = 64 * 2**20  # a cache this small (a robot process's) keeps a repaired field as its changes at once
 
 
 def _union(a: np.ndarray | None, b: np.ndarray, n: int) -> np.ndarray | None:

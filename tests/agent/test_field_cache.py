@@ -103,3 +103,14 @@ def test_a_replans_field_knows_every_state_that_can_differ_from_the_unblocked_on
         field = planner.cost_to_go(GOAL, blocked=(c.polygon,), then=(Point(12.0, 30.0).buffer(0.6),))
         assert np.unique(field.touched).size == field.touched.size  # each state once
         assert np.array_equal(np.sort(_Changes.of(field, base, field.touched).index), _Changes.of(field, base).index)
+
+
+def test_a_robot_process_small_cache_keeps_changes_at_once_and_a_large_one_whole_until_it_is_full(env1_lattice):
+    corridors = detect_corridors(builtin_map("env1"), 0.3)
+    for budget, whole in ((16 * 2**20, False), (512 * 2**20, True)):
+        cache = FieldCache(max_bytes=budget)
+        planner = Planner(env1_lattice, cache=cache)
+        base = planner.cost_to_go(GOAL)
+        held = planner.cost_to_go(GOAL, blocked=(corridors[0].polygon,))
+        assert (cache.nbytes == base.nbytes + held.nbytes) is whole
+        assert _bits(planner.cost_to_go(GOAL, blocked=(corridors[0].polygon,))) == _bits(held)
