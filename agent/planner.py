@@ -162,6 +162,9 @@ class _Changes:
                         touched=self.index)
 
 
+EAGER_BELOW = 64 * 2**20  # a cache this small (a robot process's) keeps a repaired field as its changes at once
+
+
 class FieldCache:
     """Cost-to-go fields kept for reuse, least recently used first out, within ``max_bytes`` and ``max_items``.
     One cache can serve every robot of a process (the in-process runner has hundreds): its size is set by
@@ -224,9 +227,6 @@ class FieldCache:
 
     def __len__(self) -> int:
         return len(self._items)
-
-
-EAGER_BELOW = 64 * 2**20  # a cache this small (a robot process's) keeps a repaired field as its changes at once
 
 
 def _union(a: np.ndarray | None, b: np.ndarray, n: int) -> np.ndarray | None:

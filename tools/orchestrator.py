@@ -202,6 +202,8 @@ class Children:
             raise ValueError(f"zenoh threads {zenoh_threads!r} is not one of {', '.join(ZENOH_THREADS)}")
         self.zenoh_threads = zenoh_threads
         self.agents = agents  # the fleet's robot processes (sizes their field caches; see child_env)
+        # made once: every child gets the same cap, read from the machine's memory before the fleet took any
+        self._env = child_env(zenoh_threads, agents)
         self.procs: dict[str, subprocess.Popen] = {}
         self.exited: list[tuple[str, subprocess.Popen]] = []  # restarted children's earlier processes
         self.logs = logs
@@ -219,8 +221,7 @@ class Children:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 # PARENT_ENV: a child whose orchestrator dies stops within seconds, and it retries
                                 # connecting to the router (which exists) until its start timeout
-                                env={**child_env(self.zenoh_threads, self.agents), PARENT_ENV: str(os.getpid()),
-                                     **(env or {})},
+                                env={**self._env, PARENT_ENV: str(os.getpid()), **(env or {})},
                                 start_new_session=True)
         self.procs[name] = proc
         return proc
