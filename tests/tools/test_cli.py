@@ -120,7 +120,8 @@ def test_an_interrupted_table_prints_the_rows_it_made(tmp_path):
 
     from tests.e2e.conftest import interrupt, wait_for_children
 
-    cmd = [sys.executable, "-m", "voronav", "table", "--inprocess", "--rows", "env2:4:5,env1:4:10",
+    # runs of 3-16 s each, so that some are still in flight when Ctrl-C comes even on a fast, quiet machine
+    cmd = [sys.executable, "-m", "voronav", "table", "--inprocess", "--rows", "env2:4:20,env1:4:20",
            "--variants", "independent,full", "--jobs", "2", "--quiet", "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     wait_for_children(proc, 2, 60)
