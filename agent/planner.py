@@ -21,6 +21,7 @@ to be cached), so runs stay deterministic. Results are cached per (goal, blocked
 
 from __future__ import annotations
 
+import mmap
 import os
 import weakref
 from collections import OrderedDict
@@ -54,6 +55,76 @@ NO_NEXT = -9999  # the next state of a goal state and of an unreachable one
 _NO_HOP = 255  # ... as a hop
 
 
+class _Backing:
+    """An unblocked field's two arrays kept in a memory file (Linux ``memfd_create``), mapped read-only. Every
+    copy of the field that is then written to (a repair's starting point, a cached repair made whole again) maps
+    the file privately instead: it shares the unblocked field's pages and owns only the pages it writes
+    (copy-on-write, as after a fork). A denial's repair on the 500-robot warehouse (1.18 M states) changes
+    0.2-0.9 % of the states, on 6-9 % of the pages: the repaired field a robot drives on costs it half a MB, not
+    5.9. The values are the very same; only where they live differs. Not pickled (a field sent elsewhere is
+    plain arrays there) and never shared between processes for writing (the read-only map survives a fork)."""
+
+    def __init__(self, cost: np.ndarray, hop: np.ndarray) -> None:
+        n = cost.shape[0]
+        self.n = n
+        self.hop_at = -(-4 * n // mmap.PAGESIZE) * mmap.PAGESIZE  # the hops start on a page of their own
+        self.size = self.hop_at + max(n, 1)
+        self.fd = os.memfd_create("voronav-field", os.MFD_CLOEXEC)
+        try:
+            os.ftruncate(self.fd, self.size)
+            with mmap.mmap(self.fd, self.size, flags=mmap.MAP_SHARED) as m:
+                m[:4 * n] = np.ascontiguousarray(cost, np.float32).tobytes()
+                m[self.hop_at:self.hop_at + n] = np.ascontiguousarray(hop, np.uint8).tobytes()
+            self.cost, self.hop = self._map(mmap.MAP_SHARED, mmap.PROT_READ)
+        except BaseException:
+            os.close(self.fd)
+            raise
+        weakref.finalize(self, os.close, self.fd)
+
+    def _map(self, flags: int, prot: int) -> tuple[np.ndarray, np.ndarray]:
+        m = mmap.mmap(self.fd, self.size, flags=flags, prot=prot)
+        return (np.frombuffer(m, np.float32, self.n, 0), np.frombuffer(m, np.uint8, self.n, self.hop_at))
+
+    def private(self) -> tuple[np.ndarray, np.ndarray]:
+        """A writable copy of the unblocked field's (cost, hop) that shares its pages until they are written."""
+        return self._map(mmap.MAP_PRIVATE, mmap.PROT_READ | mmap.PROT_WRITE)
+
+    def __reduce__(self):
+        return (_no_backing, ())
+
+
+def _no_backing() -> None:
+    return None
+
+
+def _backed(cost: np.ndarray, hop: np.ndarray) -> tuple[np.ndarray, np.ndarray, _Backing | None]:
+    """(cost, hop, backing): the arrays moved into a memory file where the system has them (Linux), else as
+    they are (copies are then plain copies: the same values, more memory)."""
+    if not hasattr(os, "memfd_create"):
+        return cost, hop, None
+    try:
+        b = _Backing(cost, hop)
+    except OSError:  # out of file descriptors or memory files: plain arrays, the same answers
+        return cost, hop, None
+    return b.cost, b.hop, b
+
+
+def _writable_copy(field: CostToGo) -> tuple[np.ndarray, np.ndarray, _Backing | None]:
+    """``field``'s (cost, hop) as new arrays to write to, and the backing they share pages with. A field on the
+    unblocked field's backing (that field itself, or one repaired from it that knows the states it may have
+    changed, ``touched``) is copied by mapping the unblocked field's pages privately and writing only those
+    states; any other field is copied whole (backing None)."""
+    b = field.backing
+    if b is not None and (field.cost is b.cost or field.touched is not None):
+        cost, hop = b.private()
+        if field.cost is not b.cost:
+            t = field.touched
+            cost[t] = field.cost[t]
+            hop[t] = field.hop[t]
+        return cost, hop, b
+    return field.cost.copy(), field.hop.copy(), None
+
+
 @dataclass(frozen=True)
 class CostToGo:
     """Cost-to-go (seconds of travel) from every state to a goal, and each state's next state on its best path.
@@ -75,6 +146,8 @@ class CostToGo:
     parent: CostToGo | None = _field(default=None, repr=False, compare=False)
     # a repaired field's states that can differ from the unblocked field (None: not known), what the cache keeps
     touched: np.ndarray | None = _field(default=None, repr=False, compare=False)
+    # the unblocked field's memory file (see _Backing): this field's arrays are its pages, shared or written
+    backing: _Backing | None = _field(default=None, repr=False, compare=False)
 
     def reachable(self, s: int) -> bool:
         return bool(np.isfinite(self.cost[s]))
@@ -155,11 +228,12 @@ class _Changes:
 
     def field(self) -> CostToGo:
         b = self.base
-        cost, hop = b.cost.copy(), b.hop.copy()
+        cost, hop, backing = _writable_copy(b)
         cost[self.index] = self.cost
         hop[self.index] = self.hop
         return CostToGo(b.goal, self.goal_states, cost, hop, b.fwd_indptr, b.fwd_indices, self.blocked_key,
-                        touched=self.index)
+                        touched=_union(b.touched, self.index, b.cost.shape[0]) if b.touched is not None
+                        else self.index, backing=backing)
 
 
 EAGER_BELOW = 64 * 2**20  # a cache this small (a robot process's) keeps a repaired field as its changes at once
@@ -327,6 +401,8 @@ class Planner:
             dist, pred, _ = dijkstra(lat.reverse_graph, directed=True, indices=goals, min_only=True,
                                      return_predecessors=True)
             ctg = self._field(goal_xy, goals, dist, pred, blocked_key)
+            cost, hop, backing = _backed(ctg.cost, ctg.hop)  # its repairs share its pages (see _Backing)
+            ctg = replace(ctg, cost=cost, hop=hop, backing=backing)
             self._bases[key] = ctg
         self._cache.put(key, ctg, base)
         return ctg
@@ -363,7 +439,7 @@ class Planner:
         lat = self.lattice
         cost0 = base.cost
         seeds = np.flatnonzero(mask & np.isfinite(cost0))
-        cost, hop = cost0.copy(), base.hop.copy()
+        cost, hop, backing = _writable_copy(base)
         affected = seeds[:0]
         if seeds.size:
             affected = self._subtrees(base, seeds, mask)
@@ -374,7 +450,8 @@ class Planner:
             if redo.size:
                 got, nxt = self._search(redo, cost, mask)
                 hop[got] = encode_hops(lat.fwd_indptr, lat.fwd_indices, got, nxt)
-        field_ = CostToGo(base.goal, base.goal_states, cost, hop, lat.fwd_indptr, lat.fwd_indices, blocked_key)
+        field_ = CostToGo(base.goal, base.goal_states, cost, hop, lat.fwd_indptr, lat.fwd_indices, blocked_key,
+                          backing=backing)
         return field_, affected
 
     def _search(self, redo: np.ndarray, cost: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
