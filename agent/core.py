@@ -55,7 +55,7 @@ from voronav.agent.orca import (
 from voronav.agent.tracker import Limit, PathTracker, TrackerParams
 from voronav.agent.variant import VariantFlags
 from voronav.world.corridors import Corridor
-from voronav.world.geometry import ClearanceGrid
+from voronav.world.geometry import ClearanceGrid, cached_raster
 from voronav.world.messages import (
     ARRIVED,
     DRIVING,
@@ -698,4 +698,4 @@ def build_agent_core(sc: Scenario, spec: AgentSpec, *, lattice: Lattice | None =
     return AgentCore(spec, config or AgentConfig.from_scenario(sc, variant),
                      lattice if lattice is not None else scenario_lattice(sc),
                      corridors if corridors is not None else scenario_corridors(sc),
-                     clearance if clearance is not None else sc.world.rasterize(CLEARANCE_RESOLUTION))
+                     clearance if clearance is not None else cached_raster(sc.world, CLEARANCE_RESOLUTION))

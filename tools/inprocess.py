@@ -24,6 +24,7 @@ from voronav.reservation.batch import handle_batch
 from voronav.reservation.table import ReservationTable
 from voronav.world.corridors import scenario_corridors
 from voronav.world.fleet import STALL_WINDOW, FleetSim, Sink
+from voronav.world.geometry import cached_raster
 from voronav.world.messages import EndReason, RequestBatch, RunMode, RunSummary, StepReply
 from voronav.world.metrics import RunMetrics
 from voronav.world.recording import scene_every
@@ -79,7 +80,7 @@ def run_inprocess(scenario: Scenario, *, variant: str | None = None, progress=No
     check_reachable(scenario, lattice)
     scenario = with_time_limit(scenario, lattice)
     corridors = scenario_corridors(scenario)
-    clearance = scenario.world.rasterize(CLEARANCE_RESOLUTION)  # one raster for every robot of this process
+    clearance = cached_raster(scenario.world, CLEARANCE_RESOLUTION)  # one raster for every robot here
     fleet = FleetSim(scenario, stall_window=stall_window, stop_on_deadlock=stop_on_deadlock, sink=sink)
     every = scene_every(scenario.dt)
     steppers = {int(a.id): AgentStepper(build_agent_core(scenario, a, lattice=lattice, corridors=corridors,

@@ -8,9 +8,14 @@ centre at ``(xmin + (j + 0.5) res, ymin + (i + 0.5) res)``. Everything outside t
 from __future__ import annotations
 
 import hashlib
+import json
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
+from pathlib import Path
 
 import numpy as np
 import shapely
@@ -194,6 +199,56 @@ class WorldMap:
                 h.update(b"hole")
                 h.update(np.asarray(ring.coords, dtype=np.float64).round(9).tobytes())
         return h.hexdigest()[:16]
+
+
+def cached_raster(world: WorldMap, resolution: float, *, cache_root: Path | None = None) -> ClearanceGrid:
+    """``world.rasterize(resolution)``, from a disk cache beside the lattices (``<cache>/raster/<key>/``) mapped
+    read-only, so that every process of a fleet shares one copy: on the 500-robot warehouse the controller's
+    raster at 0.05 m is 8.9 MB, which each robot process had computed and kept for itself. The key is the map,
+    the resolution and this module's source (a change to the rasterizing is a new key); a damaged entry is made
+    again; what is loaded is exactly what :meth:`WorldMap.rasterize` returns. Where the cache cannot be written
+    the raster is computed, as before."""
+    from voronav.agent.lattice import cache_dir
+
+    res = float(resolution)
+    key = hashlib.sha256(f"{world.digest()}|{res!r}|{_source_digest()}".encode()).hexdigest()[:20]
+    folder = (cache_root or cache_dir()) / "raster" / key
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+        if meta.get("key") == key:
+            occupied, clearance = (np.asarray(np.load(folder / f"{name}.npy", mmap_mode="r"))
+                                   for name in ("occupied", "clearance"))
+            return ClearanceGrid((float(meta["origin"][0]), float(meta["origin"][1])), float(meta["resolution"]),
+                                 occupied, clearance)
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        # none yet, or damaged (entries are only ever put in place whole): made again below
+        shutil.rmtree(folder, ignore_errors=True)
+    grid = world.rasterize(res)
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=folder.parent))
+        try:
+            np.save(tmp / "occupied.npy", grid.occupied)
+            np.save(tmp / "clearance.npy", grid.clearance)
+            (tmp / "meta.json").write_text(json.dumps({"key": key, "origin": list(grid.origin),
+                                                       "resolution": grid.resolution}))
+            try:
+                os.rename(tmp, folder)  # atomic: a concurrent reader sees no entry or a whole one
+            except OSError:
+                if not (folder / "meta.json").exists():
+                    raise
+                # another process put its entry in place first: the same raster
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    except OSError:
+        return grid  # a read-only cache only costs the next process the rasterizing
+    return cached_raster(world, res, cache_root=cache_root)
+
+
+@cache
+def _source_digest() -> str:
+    """This module's source, hashed once per process (a change to the rasterizing is a new cache key)."""
+    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
 
 
 def _inside(poly: Polygon, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
