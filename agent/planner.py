@@ -75,7 +75,9 @@ class _Backing:
             with mmap.mmap(self.fd, self.size, flags=mmap.MAP_SHARED) as m:
                 m[:4 * n] = np.ascontiguousarray(cost, np.float32).tobytes()
                 m[self.hop_at:self.hop_at + n] = np.ascontiguousarray(hop, np.uint8).tobytes()
-            self.cost, self.hop = self._map(mmap.MAP_SHARED, mmap.PROT_READ)
+            # every page mapped at once: the file's memory is then this process's, in its RSS and PSS (a page of
+            # a memory file that no mapping has touched would be memory that no process's figures show)
+            self.cost, self.hop = self._map(mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0), mmap.PROT_READ)
         except BaseException:
             os.close(self.fd)
             raise

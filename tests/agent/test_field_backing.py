@@ -23,10 +23,8 @@ def _bits(field) -> tuple[bytes, bytes]:
     return field.cost.tobytes(), field.hop.tobytes()
 
 
-def _owned_kb(array: np.ndarray) -> int:
-    """The anonymous memory of the mapping that holds ``array`` (/proc/self/smaps): the pages copied on write.
-    (Not Private_Dirty: a memory file's pages are always dirty, and count as private where one mapping alone
-    has touched them, though they are the file's and shared.)"""
+def _smaps_kb(array: np.ndarray, field: str) -> int:
+    """``field`` (e.g. ``Rss:``) of the mapping that holds ``array``, in /proc/self/smaps."""
     at = array.__array_interface__["data"][0]
     inside = False
     with open("/proc/self/smaps") as f:
@@ -35,9 +33,16 @@ def _owned_kb(array: np.ndarray) -> int:
             if "-" in head and not head.endswith(":"):
                 lo, hi = (int(x, 16) for x in head.split("-"))
                 inside = lo <= at < hi
-            elif inside and head == "Anonymous:":
+            elif inside and head == field:
                 return int(line.split()[1])
     raise AssertionError("the array's mapping is not in /proc/self/smaps")
+
+
+def _owned_kb(array: np.ndarray) -> int:
+    """The anonymous memory of the mapping that holds ``array`` (/proc/self/smaps): the pages copied on write.
+    (Not Private_Dirty: a memory file's pages are always dirty, and count as private where one mapping alone
+    has touched them, though they are the file's and shared.)"""
+    return _smaps_kb(array, "Anonymous:")
 
 
 @needs_memfd
@@ -48,10 +53,12 @@ def test_repaired_fields_own_only_the_pages_they_write_and_equal_a_plain_repair(
     assert base.backing is not None and not base.cost.flags.writeable and not base.hop.flags.writeable
     with pytest.raises(ValueError):
         base.cost[0] = 1.0  # nobody writes into the unblocked field every repair shares
+    n = env1_lattice.n_states
+    # the whole memory file is mapped, so the process's RSS and PSS show it (no page of it left out of sight)
+    assert _smaps_kb(base.cost, "Rss:") >= (4 * n + n) // 1024
     monkeypatch.setattr(planner_mod, "_backed", lambda cost, hop: (cost, hop, None))
     plain = Planner(env1_lattice, cache_size=100)  # the same planner with plain arrays
     assert plain.cost_to_go(GOAL).backing is None
-    n = env1_lattice.n_states
     whole_kb = (4 * n + n) // 1024
     owned = []
     for c in corridors:
