@@ -179,8 +179,12 @@ class ReservationTable:
                 return f"bad {name} time {value!r} (must be finite and >= 0)"
         if req.end < req.start:
             return f"end {req.end} is before start {req.start}"
-        if req.end - req.start > self.max_lease:
-            return f"lease {req.end - req.start:g} s is longer than max_lease {self.max_lease:g} s"
+        # a lease is measured from when it starts, or, for an extension, from now: a robot that has held a
+        # corridor for longer than max_lease (a long queue through it) may still renew its lease while inside;
+        # measured from the booking's first start its extension was refused and the lease lapsed under it
+        since = max(req.start, now) if req.op == EXTEND else req.start
+        if req.end - since > self.max_lease:
+            return f"lease {req.end - since:g} s is longer than max_lease {self.max_lease:g} s"
         if req.op in (BOOK, EXTEND) and req.end <= now:
             return f"end {req.end} is not after now {now}"
         return ""

@@ -131,6 +131,25 @@ def test_extend_without_booking_is_an_error(table):
     assert table.bookings() == [(0, 1, FORWARD, 2.0, 8.0)]
 
 
+def test_a_robot_holding_a_corridor_longer_than_max_lease_still_renews_it_and_is_not_run_into(table):
+    """A lease is measured from now when it is extended: a robot that has held a corridor for longer than
+    max_lease (50 s here: a long queue through it) renews its lease while inside, so no opposite robot is granted
+    the corridor under it. Measured from the booking's first start, the renewal was refused ("longer than
+    max_lease") and the lease lapsed while the robot was inside."""
+    assert table.handle(req(1, BOOK, 0, FORWARD, 2.0, 40.0), 1.0).status == GRANTED
+    rep = table.handle(req(1, EXTEND, 0, FORWARD, 2.0, 60.0), 38.0)  # 58 s from its start, 22 from now
+    assert rep.status == GRANTED and (rep.start, rep.end) == (2.0, 60.0)
+    assert table.handle(req(2, BOOK, 0, BACKWARD, 61.0, 70.0), 59.0).status == GRANTED  # after it: granted
+    table.handle(req(2, RELEASE, 0, BACKWARD, 0.0, 0.0), 59.0)
+    rep = table.handle(req(2, BOOK, 0, BACKWARD, 59.5, 70.0), 59.0)
+    assert rep.status == DENIED and (rep.holder, rep.until) == (1, 60.0)  # while it is inside: not granted
+    # an extension reaching further than max_lease from now is still refused, naming the bound
+    rep = table.handle(req(1, EXTEND, 0, FORWARD, 2.0, 59.0 + 51.0), 59.0)
+    assert rep.status == ERROR and "max_lease" in rep.reason
+    assert table.booking(0, 1) == Booking(0, 1, FORWARD, 2.0, 60.0)
+    table.check_invariant()
+
+
 def test_release_then_opposite_granted(table):
     table.handle(req(1, BOOK, 0, FORWARD, 2.0, 8.0), 1.0)
     assert table.handle(req(2, BOOK, 0, BACKWARD, 3.0, 6.0), 1.0).status == DENIED
@@ -349,7 +368,8 @@ class Model:
         ok_time = all(isinstance(x, float) and math.isfinite(x) and x >= 0 for x in (r.start, r.end))
         return (r.request_id != "" and r.robot >= 0 and r.op in (BOOK, EXTEND, RELEASE)
                 and r.corridor in CORRIDORS
-                and r.direction in (1, -1) and ok_time and r.end >= r.start and r.end - r.start <= MAX_LEASE
+                and r.direction in (1, -1) and ok_time and r.end >= r.start
+                and r.end - (max(r.start, now) if r.op == EXTEND else r.start) <= MAX_LEASE  # extensions: from now
                 and (r.op == RELEASE or r.end > now))
 
     def apply(self, r, now):
