@@ -234,8 +234,7 @@ class _Changes:
         cost[self.index] = self.cost
         hop[self.index] = self.hop
         return CostToGo(b.goal, self.goal_states, cost, hop, b.fwd_indptr, b.fwd_indices, self.blocked_key,
-                        touched=_union(b.touched, self.index, b.cost.shape[0]) if b.touched is not None
-                        else self.index, backing=backing)
+                        touched=self.index, backing=backing)
 
 
 EAGER_BELOW = 64 * 2**20  # a cache this small (a robot process's) keeps a repaired field as its changes at once

@@ -60,7 +60,7 @@ import json
 import os
 import tempfile
 from dataclasses import dataclass, field
-from functools import cache, cached_property
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -72,7 +72,7 @@ from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import LineString, MultiPoint, Point, Polygon
 from shapely.ops import unary_union
 
-from voronav.world.geometry import WorldMap
+from voronav.world.geometry import WorldMap, module_digest
 
 if TYPE_CHECKING:
     from voronav.world.scenario import Scenario
@@ -193,14 +193,8 @@ def scenario_corridors(sc: Scenario, *, use_cache: bool = True, cache_root: Path
 def corridor_key(world: WorldMap, robot_radius: float, margin: float) -> str:
     """Cache key of a map's corridors: the map, the robot's size and this module's source."""
     h = hashlib.sha256()
-    h.update(f"{world.digest()}|{robot_radius:.9f}|{margin:.9f}|{_source_digest()}".encode())
+    h.update(f"{world.digest()}|{robot_radius:.9f}|{margin:.9f}|{module_digest(__file__)}".encode())
     return h.hexdigest()[:20]
-
-
-@cache
-def _source_digest() -> str:
-    """This module's source, hashed once per process (a change to the detection is a new cache key)."""
-    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
 
 
 def detect_corridors(world: WorldMap, robot_radius: float, *, margin: float = 0.05, min_length: float | None = None,

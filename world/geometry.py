@@ -206,20 +206,23 @@ def cached_raster(world: WorldMap, resolution: float, *, cache_root: Path | None
     read-only, so that every process of a fleet shares one copy: on the 500-robot warehouse the controller's
     raster at 0.05 m is 8.9 MB, which each robot process had computed and kept for itself. The key is the map,
     the resolution and this module's source (a change to the rasterizing is a new key); a damaged entry is made
-    again; what is loaded is exactly what :meth:`WorldMap.rasterize` returns. Where the cache cannot be written
-    the raster is computed, as before."""
+    again; what is loaded is exactly what :meth:`WorldMap.rasterize` returns (its origin and resolution are the
+    map's corner and ``resolution``). Where the cache cannot be written the raster is computed, as before."""
     from voronav.agent.lattice import cache_dir
 
     res = float(resolution)
-    key = hashlib.sha256(f"{world.digest()}|{res!r}|{_source_digest()}".encode()).hexdigest()[:20]
+    key = hashlib.sha256(f"{world.digest()}|{res!r}|{module_digest(__file__)}".encode()).hexdigest()[:20]
     folder = (cache_root or cache_dir()) / "raster" / key
+
+    def load() -> ClearanceGrid:
+        if json.loads((folder / "meta.json").read_text()).get("key") != key:
+            raise ValueError("another raster's entry")
+        occupied, clearance = (np.asarray(np.load(folder / f"{name}.npy", mmap_mode="r"))
+                               for name in ("occupied", "clearance"))
+        return ClearanceGrid((world.bounds[0], world.bounds[1]), res, occupied, clearance)
+
     try:
-        meta = json.loads((folder / "meta.json").read_text())
-        if meta.get("key") == key:
-            occupied, clearance = (np.asarray(np.load(folder / f"{name}.npy", mmap_mode="r"))
-                                   for name in ("occupied", "clearance"))
-            return ClearanceGrid((float(meta["origin"][0]), float(meta["origin"][1])), float(meta["resolution"]),
-                                 occupied, clearance)
+        return load()
     except (OSError, ValueError, KeyError, TypeError, IndexError):
         # none yet, or damaged (entries are only ever put in place whole): made again below
         shutil.rmtree(folder, ignore_errors=True)
@@ -230,8 +233,7 @@ def cached_raster(world: WorldMap, resolution: float, *, cache_root: Path | None
         try:
             np.save(tmp / "occupied.npy", grid.occupied)
             np.save(tmp / "clearance.npy", grid.clearance)
-            (tmp / "meta.json").write_text(json.dumps({"key": key, "origin": list(grid.origin),
-                                                       "resolution": grid.resolution}))
+            (tmp / "meta.json").write_text(json.dumps({"key": key}))
             try:
                 os.rename(tmp, folder)  # atomic: a concurrent reader sees no entry or a whole one
             except OSError:
@@ -240,15 +242,16 @@ def cached_raster(world: WorldMap, resolution: float, *, cache_root: Path | None
                 # another process put its entry in place first: the same raster
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-    except OSError:
+        return load()
+    except (OSError, ValueError):
         return grid  # a read-only cache only costs the next process the rasterizing
-    return cached_raster(world, res, cache_root=cache_root)
 
 
 @cache
-def _source_digest() -> str:
-    """This module's source, hashed once per process (a change to the rasterizing is a new cache key)."""
-    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+def module_digest(path: str) -> str:
+    """The sha256 of a source file, read once per process: part of a cache key, so that a change to the code
+    that made an entry is a new key (the rasters here, the corridors in world/corridors.py)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _inside(poly: Polygon, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
