@@ -171,6 +171,13 @@ class Lattice:
         return self.fwd_indices[a:b], self.fwd_cost[a:b], self.fwd_prim[a:b]
 
     @cached_property
+    def edge_cost_range(self) -> tuple[float, float]:
+        """The lightest and the heaviest edge's cost (0, 0 without edges): the repair's buckets are sized by them."""
+        if self.rev_cost.size == 0:
+            return 0.0, 0.0
+        return float(self.rev_cost.min()), float(self.rev_cost.max())
+
+    @cached_property
     def reverse_graph(self) -> csr_matrix:
         """Reverse adjacency as a scipy CSR matrix (row = target state): Dijkstra on it gives cost-to-go."""
         n = self.n_states

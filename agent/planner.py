@@ -13,8 +13,15 @@ the decremental half of the incremental search the paper's AD* does:
   alone, seeded from the unaffected states they have edges to (at those states' exact costs). The subtrees are
   walked from the blocked states along the lattice's reverse edges (a state's children are the predecessors
   whose next state it is), so the walk costs their edges only and no tree is built or kept.
+* The search runs on the lattice's own arrays with buckets half the lightest edge wide for its queue (Dial's
+  algorithm, compiled: agent/_repair.pyx's ``search``): no graph is gathered and no heap ordered. Its costs
+  are the float64 sums a Dijkstra forms, exactly; where a state's best cost comes through several states, its
+  next state is the one scipy's Dijkstra would keep (the nearest, then the one numbered last:
+  ``_first_popped``), so a tie goes as it did when scipy searched, and the numpy code (a source tree never
+  built) picks by the same rule.
 
-A denied corridor shadows 2-16 % of env1's states, so the repair searches that much rather than every state.
+A denied corridor shadows 2-16 % of env1's states, so the repair searches that much rather than every state:
+11x faster than a fresh Dijkstra at 0.25 m, 12x at 0.1 m (``voronav bench planner``).
 The repaired field is a function of the unblocked field and the blocked set alone (never of which fields happen
 to be cached), so runs stay deterministic. Results are cached per (goal, blocked set).
 """
@@ -50,6 +57,10 @@ def _compiled_for(lat: Lattice):
             lat.fwd_indices.dtype != np.int32 or lat.rev_indices.dtype != np.int32 or lat.rev_cost.dtype != np.float64:
         return None
     return _compiled
+
+# per lattice size, arrays of -1 the compiled search marks its states in and clears again: taken from the list while
+# in use (a thread that finds none makes one), so that a fleet in one process keeps one, not one per robot
+_SCRATCH: dict[int, list[np.ndarray]] = {}
 
 NO_NEXT = -9999  # the next state of a goal state and of an unreachable one
 _NO_HOP = 255  # ... as a hop
@@ -304,6 +315,27 @@ class FieldCache:
         return len(self._items)
 
 
+def _first_popped(dist: np.ndarray, data: np.ndarray, cols: np.ndarray, indptr: np.ndarray, nr: int) -> np.ndarray:
+    """Each of the first ``nr`` nodes' predecessor on a shortest path of a graph (rows: an edge's tail) whose
+    distances are ``dist``: of the nodes its distance comes through, the nearest, and of two as near the one
+    numbered last. scipy's Dijkstra (a heap of (-distance, node) pairs, largest first; a node's predecessor
+    is the first popped that reaches it at its distance) chooses exactly so, and so does the compiled
+    search (agent/_repair.pyx's ``search``), whatever order it meets them in; -1 where none."""
+    rows = np.repeat(np.arange(indptr.size - 1), np.diff(indptr))
+    inner = cols < nr
+    r, c = rows[inner], cols[inner]
+    via = dist[r]
+    best = np.isfinite(via) & (via + data[inner] == dist[c])
+    r, c, via = r[best], c[best], via[best]
+    order = np.lexsort((-r, via, c))
+    c, r = c[order], r[order]
+    first = np.ones(c.size, bool)
+    first[1:] = c[1:] != c[:-1]
+    pred = np.full(nr, -1, np.int64)
+    pred[c[first]] = r[first]
+    return pred
+
+
 def _union(a: np.ndarray | None, b: np.ndarray, n: int) -> np.ndarray | None:
     """The states of ``a`` and then those of ``b`` not in ``a`` (``n``: the lattice's states); None if ``a`` is."""
     if a is None:
@@ -461,6 +493,18 @@ class Planner:
         next states)."""
         lat = self.lattice
         fast = _compiled_for(lat)
+        w_min, w_max = lat.edge_cost_range
+        if fast is not None and w_min > 0 and np.isfinite(w_max):
+            pool = _SCRATCH.setdefault(lat.n_states, [])
+            local = pool.pop() if pool else np.full(lat.n_states, -1, np.int32)
+            try:
+                found = fast.search(lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
+                                    np.ascontiguousarray(redo, np.int64), cost, mask.view(np.uint8), self._OFFSET,
+                                    local, w_min, w_max)
+            finally:
+                pool.append(local)  # all -1 again
+            if found is not None:
+                return found
         if fast is not None:
             data, cols, indptr, nodes = fast.search_graph(
                 lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
@@ -468,11 +512,11 @@ class Planner:
         else:
             data, cols, indptr, nodes = self._search_graph_numpy(redo, cost, np.isfinite(cost) & ~mask)
         m = nodes.size
-        graph = csr_matrix((data, cols, indptr), shape=(m + 1, m + 1))
-        dist, pred = dijkstra(graph, directed=True, indices=m, return_predecessors=True)
+        dist = dijkstra(csr_matrix((data, cols, indptr), shape=(m + 1, m + 1)), directed=True, indices=m)
+        pred = _first_popped(dist, data, cols, indptr, redo.size)
         got = np.isfinite(dist[:redo.size])
         cost[redo[got]] = (dist[:redo.size][got] - self._OFFSET).astype(np.float32)
-        return redo[got], nodes[pred[:redo.size][got]].astype(np.int32)
+        return redo[got], nodes[pred[got]]
 
     def _search_graph_numpy(self, redo: np.ndarray, cost: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, ...]:
         """The search's graph (agent/_repair.pyx's ``search_graph``, in numpy): (data, columns, row pointers,

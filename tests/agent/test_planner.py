@@ -1,5 +1,7 @@
 import numpy as np
 import pytest
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from voronav.agent.planner import Planner
 from voronav.world.corridors import detect_corridors
@@ -247,7 +249,8 @@ def test_the_repairs_compiled_loops_are_built():
 @pytest.mark.parametrize("seed", range(3))
 def test_the_compiled_repair_is_the_numpy_repair_to_the_last_bit(env1_lattice, seed, monkeypatch):
     """Each compiled loop gives exactly the numpy code's arrays (the subtree walk's order, the search's graph,
-    the hops), so a repaired field, and every run, is the same whichever code made it."""
+    the hops; the bucket search, scipy's Dijkstra on that graph), so a repaired field, and every run, is the
+    same whichever code made it."""
     from shapely.geometry import Point
 
     from voronav.agent import planner as planner_module
@@ -286,7 +289,53 @@ def test_the_compiled_repair_is_the_numpy_repair_to_the_last_bit(env1_lattice, s
                                       slow_hops)
         assert np.array_equal(fast.cost, slow.cost) and np.array_equal(fast.hop, slow.hop)
         assert np.count_nonzero(fast.cost != base.cost) > 0  # the blocked states moved the field
+        # the bucket search is scipy's Dijkstra on that graph, its predecessors too (what the repair ran before)
+        data, cols, indptr, nodes = graph
+        n_g = nodes.size + 1
+        dist, pred = dijkstra(csr_matrix((data, cols, indptr), shape=(n_g, n_g)), indices=n_g - 1,
+                              return_predecessors=True)
+        reach = np.isfinite(dist[:redo.size])
+        local = np.full(lat.n_states, -1, np.int32)
+        cost_b = cost.copy()  # as the graph was gathered from
+        got, nxt = planner_module._compiled.search(
+            lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
+            np.ascontiguousarray(redo, np.int64), cost_b, mask.view(np.uint8), planner._OFFSET, local,
+            *lat.edge_cost_range)
+        assert np.array_equal(got, redo[reach]) and np.array_equal(nxt, nodes[pred[:redo.size][reach]])
+        assert np.array_equal(cost_b[got], (dist[:redo.size][reach] - planner._OFFSET).astype(np.float32))
+        assert (local == -1).all()  # the scratch marks are cleared
+        # buckets wider than the lightest edge cannot hold the search: it says so rather than give a wrong field
+        assert planner_module._compiled.search(
+            lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
+            np.ascontiguousarray(redo, np.int64), cost.copy(), mask.view(np.uint8), planner._OFFSET, local,
+            4 * lat.edge_cost_range[1], lat.edge_cost_range[1]) is None
+        assert (local == -1).all()
     # a next state that is not a successor: the same error from both
     s = int(free[0])
     with pytest.raises(ValueError, match=f"state {s}'s next state is not one of its successors"):
         encode_hops(lat.fwd_indptr, lat.fwd_indices, np.array([s]), np.array([s]))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_predecessor_is_the_nearest_of_those_its_distance_comes_through_then_the_last(seed):
+    """The rule the repair's search picks a state's next state by (``_first_popped``: of the nodes its best
+    distance comes through, the nearest, then the one numbered last) is scipy's Dijkstra's own, on graphs full
+    of ties (few distinct weights, rows in no order): so the repair's ties go as they did when scipy searched."""
+    from voronav.agent.planner import _first_popped
+
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        n = int(rng.integers(3, 40))
+        edges = {(int(a), int(b)): float(rng.choice([0.1, 0.2, 0.3, 0.5, 1.0, 1.5]))
+                 for a, b in zip(rng.integers(0, n, 4 * n), rng.integers(0, n, 4 * n)) if a != b}
+        tail = np.array([e[0] for e in edges])
+        order = np.lexsort((rng.random(tail.size), tail))  # each row's columns shuffled
+        tail, head = tail[order], np.array([e[1] for e in edges])[order]
+        w = np.array(list(edges.values()))[order]
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(tail, minlength=n))])
+        src = int(rng.integers(0, n))
+        dist, pred = dijkstra(csr_matrix((w, head.astype(np.int32), indptr), shape=(n, n)), indices=src,
+                              return_predecessors=True)
+        mine = _first_popped(dist, w, head, indptr, n)
+        reach = np.isfinite(dist) & (np.arange(n) != src)
+        assert np.array_equal(mine[reach], pred[reach])
