@@ -11,7 +11,7 @@ hundreds of levels of a few states each, and the search's graph is gathered thro
 redone states' edges. Here each is one pass.
 """
 
-from libc.math cimport hypot, sqrt
+from libc.math cimport hypot, signbit, sqrt
 
 import numpy as np
 
@@ -112,8 +112,7 @@ def search_graph(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::
 
 def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev_cost,
            const int[::1] fwd_ptr, const int[::1] fwd_idx, const long long[::1] redo,
-           float[::1] cost, const unsigned char[::1] mask, double offset, int[::1] local,
-           double w_min, double w_max):
+           float[::1] cost, const unsigned char[::1] mask, double offset, double w_min, double w_max):
     """The repair's Dijkstra over the states ``redo`` (cost inf now), on the lattice's own arrays: what scipy's
     Dijkstra gives on ``search_graph``'s graph, without building it, and with buckets for a heap. Seeds: the
     known states (finite cost, not in ``mask``) a redone state has a forward edge to, at their cost plus
@@ -122,73 +121,81 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
     The buckets are half the lightest edge (``w_min``) wide, so an edge always leads out of its state's bucket:
     a state is final when its bucket comes up, whatever the order inside it (Dial's algorithm), and the costs
     are scipy's float64 sums exactly (a state's cost is the least over its edges of the sum the search forms,
-    whichever order it forms them in). The next state is then chosen as scipy's heap chooses it: of the states
-    the best cost comes through, the one popped first, the nearer, and of two as near the later node (its
-    pairs are popped largest first, the distance negated). Writes the costs reached into ``cost`` and gives
-    (the states reached, their next states), or None where an edge would leave the buckets' ring (a lattice
-    whose weights do not fit; the caller then asks scipy). ``local`` is n long and all -1, and is left so."""
-    cdef Py_ssize_t nr = redo.shape[0], i, e, s, t, nb = 0, m, got = 0, sp = 0, k, kk, nring, q
-    cdef int l, r, head, pending = 0, n_ent = 0, cap
+    whichever order it forms them in). Of the states a best cost comes through, the next state is the one
+    scipy's heap pops first: the nearer, and of two as near the later node (it pops (-distance, node) pairs,
+    largest first). Writes the costs reached into ``cost`` and gives (the states reached, their next states),
+    or None where an edge would leave the buckets' ring (weights that do not fit; the caller then asks scipy).
+
+    No scratch the lattice's size: while it runs, a redone state's cost holds its number, negated (-1 for the
+    first; costs are never negative), and a seed's its cost negated while the seeds are gathered; ``cost`` is
+    whole again when it returns, or raises."""
+    cdef Py_ssize_t nr = redo.shape[0], i, e, s, t, nb = 0, m, got = 0, sp = 0, k, kk, nring, q, edges = 0
+    cdef int l, r, head, pending = 0, n_ent = 0
     cdef double nd, d0, inv_w, dr
-    cdef bint ok = True
-    for i in range(nr):
-        local[redo[i]] = <int>i
+    cdef float c
+    cdef bint ok = True, coded = False
+    if nr >= (1 << 24):
+        return None  # numbers a float32 cannot hold exactly
     for i in range(nr):
         s = redo[i]
-        got += fwd_ptr[s + 1] - fwd_ptr[s]
-    border_arr = np.empty(got, np.int64)
-    cdef long long[::1] border = border_arr
-    for i in range(nr):  # the seeds, marked -2 until they are numbered
-        s = redo[i]
-        for e in range(fwd_ptr[s], fwd_ptr[s + 1]):
-            t = fwd_idx[e]
-            if local[t] == -1 and not mask[t] and cost[t] < INF:
-                local[t] = -2
-                border[nb] = t
-                nb += 1
-    border_arr = np.sort(border_arr[:nb])
-    border = border_arr
-    m = nr + nb
-    nodes_arr = np.empty(m, np.int64)
-    dist_arr = np.full(m, np.inf, np.float64)
-    cdef long long[::1] nodes = nodes_arr
-    cdef double[::1] dist = dist_arr
-    for i in range(nr):
-        nodes[i] = redo[i]
-    for i in range(nb):
-        t = border[i]
-        nodes[nr + i] = t
-        local[t] = <int>(nr + i)
-        dist[nr + i] = <double>cost[t] + offset
-    order_arr = np.argsort(dist_arr[nr:], kind="stable").astype(np.int32) + <int>nr  # the seeds by cost
-    cdef int[::1] order = order_arr
-    # the buckets: a ring of singly linked lists of entries (a state and the next entry)
+        edges += fwd_ptr[s + 1] - fwd_ptr[s]
+    # everything allocated before a cost is touched: the seeds are at most the redone states' edges
+    border_arr = np.empty(edges, np.int64)
+    nodes_arr = np.empty(nr + edges, np.int64)
+    dist_arr = np.empty(nr + edges, np.float64)
+    pred_arr = np.full(nr, -1, np.int32)
+    done_arr = np.zeros(nr + edges, np.uint8)
+    # the buckets: a ring of singly linked lists of entries (a state and the next entry); one entry per seed and
+    # per improvement, and an edge into a redone state improves it once at most
     inv_w = 2.0 / w_min
     nring = <Py_ssize_t>(w_max * inv_w) + 3
     ring_arr = np.full(nring, -1, np.int32)
+    ent_node_arr = np.empty(2 * edges, np.int32)
+    ent_next_arr = np.empty(2 * edges, np.int32)
+    reached_arr = np.empty(nr, np.int64)
+    nxt_arr = np.empty(nr, np.int64)
+    cdef long long[::1] border = border_arr
+    cdef long long[::1] nodes = nodes_arr
+    cdef double[::1] dist = dist_arr
+    cdef int[::1] pred = pred_arr
+    cdef unsigned char[::1] done = done_arr
     cdef int[::1] ring = ring_arr
-    cap = <int>(m + 16)
-    ent_node_arr = np.empty(cap, np.int32)
-    ent_next_arr = np.empty(cap, np.int32)
     cdef int[::1] ent_node = ent_node_arr
     cdef int[::1] ent_next = ent_next_arr
-    done_arr = np.zeros(m, np.uint8)
-    cdef unsigned char[::1] done = done_arr
-    pred_arr = np.full(nr, -1, np.int32)
-    cdef int[::1] pred = pred_arr
+    cdef long long[::1] reached = reached_arr
+    cdef long long[::1] nxt = nxt_arr
+    cdef int[::1] order
     try:
+        coded = True
+        for i in range(nr):
+            cost[redo[i]] = -<float>(i + 1)
+            dist[i] = INF
+        for i in range(nr):  # the seeds: a finite cost not yet negated, not in the mask
+            s = redo[i]
+            for e in range(fwd_ptr[s], fwd_ptr[s + 1]):
+                t = fwd_idx[e]
+                c = cost[t]
+                if not signbit(c) and c < INF and not mask[t]:
+                    cost[t] = -c  # 0 becomes -0: marked too
+                    border[nb] = t
+                    nb += 1
+        for i in range(nb):
+            cost[border[i]] = -cost[border[i]]
+        border_arr[:nb].sort()
+        m = nr + nb
+        for i in range(nr):
+            nodes[i] = redo[i]
+        for i in range(nb):
+            nodes[nr + i] = border[i]
+            dist[nr + i] = <double>cost[border[i]] + offset
+        order_arr = np.argsort(dist_arr[nr:m], kind="stable").astype(np.int32) + <int>nr  # the seeds by cost
+        order = order_arr
         if nb:
             d0 = dist[order[0]]
             k = 0
             while ok:
                 q = k % nring
                 while sp < nb and <Py_ssize_t>((dist[order[sp]] - d0) * inv_w) <= k:  # this bucket's seeds
-                    if n_ent == cap:
-                        cap *= 2
-                        ent_node_arr = np.resize(ent_node_arr, cap)
-                        ent_next_arr = np.resize(ent_next_arr, cap)
-                        ent_node = ent_node_arr
-                        ent_next = ent_next_arr
                     ent_node[n_ent] = order[sp]
                     ent_next[n_ent] = ring[q]
                     ring[q] = n_ent
@@ -206,9 +213,10 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
                     dr = dist[r]
                     s = nodes[r]
                     for e in range(rev_ptr[s], rev_ptr[s + 1]):
-                        l = local[rev_idx[e]]
-                        if l < 0 or l >= nr:
+                        c = cost[rev_idx[e]]
+                        if not c < 0:
                             continue  # only redone states are searched
+                        l = <int>(-c) - 1
                         nd = dr + rev_cost[e]
                         if nd == dist[l]:  # as good as the best so far: scipy's heap keeps the first popped
                             head = pred[l]
@@ -221,12 +229,6 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
                             if kk <= k or kk - k >= nring:
                                 ok = False
                                 break
-                            if n_ent == cap:
-                                cap *= 2
-                                ent_node_arr = np.resize(ent_node_arr, cap)
-                                ent_next_arr = np.resize(ent_next_arr, cap)
-                                ent_node = ent_node_arr
-                                ent_next = ent_next_arr
                             ent_node[n_ent] = l
                             ent_next[n_ent] = ring[kk % nring]
                             ring[kk % nring] = n_ent
@@ -240,16 +242,12 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
                     k = <Py_ssize_t>((dist[order[sp]] - d0) * inv_w)  # on to the next seed's bucket
                 else:
                     k += 1
-        if not ok:
-            return None
     finally:
-        for i in range(m):
-            local[nodes[i]] = -1
-    got = 0
-    reached_arr = np.empty(nr, np.int64)
-    nxt_arr = np.empty(nr, np.int64)
-    cdef long long[::1] reached = reached_arr
-    cdef long long[::1] nxt = nxt_arr
+        if coded:  # the redone states' costs back: inf, or what the search found below
+            for i in range(nr):
+                cost[redo[i]] = INF
+    if not ok:
+        return None
     for i in range(nr):
         if dist[i] < INF:
             cost[redo[i]] = <float>(dist[i] - offset)

@@ -58,10 +58,6 @@ def _compiled_for(lat: Lattice):
         return None
     return _compiled
 
-# per lattice size, arrays of -1 the compiled search marks its states in and clears again: taken from the list while
-# in use (a thread that finds none makes one), so that a fleet in one process keeps one, not one per robot
-_SCRATCH: dict[int, list[np.ndarray]] = {}
-
 NO_NEXT = -9999  # the next state of a goal state and of an unreachable one
 _NO_HOP = 255  # ... as a hop
 
@@ -495,14 +491,9 @@ class Planner:
         fast = _compiled_for(lat)
         w_min, w_max = lat.edge_cost_range
         if fast is not None and w_min > 0 and np.isfinite(w_max):
-            pool = _SCRATCH.setdefault(lat.n_states, [])
-            local = pool.pop() if pool else np.full(lat.n_states, -1, np.int32)
-            try:
-                found = fast.search(lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
-                                    np.ascontiguousarray(redo, np.int64), cost, mask.view(np.uint8), self._OFFSET,
-                                    local, w_min, w_max)
-            finally:
-                pool.append(local)  # all -1 again
+            found = fast.search(lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
+                                np.ascontiguousarray(redo, np.int64), cost, mask.view(np.uint8), self._OFFSET,
+                                w_min, w_max)
             if found is not None:
                 return found
         if fast is not None:

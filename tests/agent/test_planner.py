@@ -295,21 +295,25 @@ def test_the_compiled_repair_is_the_numpy_repair_to_the_last_bit(env1_lattice, s
         dist, pred = dijkstra(csr_matrix((data, cols, indptr), shape=(n_g, n_g)), indices=n_g - 1,
                               return_predecessors=True)
         reach = np.isfinite(dist[:redo.size])
-        local = np.full(lat.n_states, -1, np.int32)
         cost_b = cost.copy()  # as the graph was gathered from
         got, nxt = planner_module._compiled.search(
             lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
-            np.ascontiguousarray(redo, np.int64), cost_b, mask.view(np.uint8), planner._OFFSET, local,
+            np.ascontiguousarray(redo, np.int64), cost_b, mask.view(np.uint8), planner._OFFSET,
             *lat.edge_cost_range)
         assert np.array_equal(got, redo[reach]) and np.array_equal(nxt, nodes[pred[:redo.size][reach]])
         assert np.array_equal(cost_b[got], (dist[:redo.size][reach] - planner._OFFSET).astype(np.float32))
-        assert (local == -1).all()  # the scratch marks are cleared
-        # buckets wider than the lightest edge cannot hold the search: it says so rather than give a wrong field
+        unreached = np.ones(lat.n_states, bool)
+        unreached[got] = False
+        # its marks in the costs are all undone, to the bit (a seed of cost 0 was marked -0)
+        assert np.array_equal(cost_b[unreached].view(np.uint32), cost[unreached].view(np.uint32))
+        # buckets wider than the lightest edge cannot hold the search: it says so rather than give a wrong field,
+        # and leaves the costs as they were
+        cost_w = cost.copy()
         assert planner_module._compiled.search(
             lat.rev_indptr, lat.rev_indices, lat.rev_cost, lat.fwd_indptr, lat.fwd_indices,
-            np.ascontiguousarray(redo, np.int64), cost.copy(), mask.view(np.uint8), planner._OFFSET, local,
+            np.ascontiguousarray(redo, np.int64), cost_w, mask.view(np.uint8), planner._OFFSET,
             4 * lat.edge_cost_range[1], lat.edge_cost_range[1]) is None
-        assert (local == -1).all()
+        assert np.array_equal(cost_w.view(np.uint32), cost.view(np.uint32))
     # a next state that is not a successor: the same error from both
     s = int(free[0])
     with pytest.raises(ValueError, match=f"state {s}'s next state is not one of its successors"):
