@@ -127,8 +127,8 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
     or None where an edge would leave the buckets' ring (weights that do not fit; the caller then asks scipy).
 
     No scratch the lattice's size: while it runs, a redone state's cost holds its number, negated (-1 for the
-    first; costs are never negative), and a seed's its cost negated while the seeds are gathered; ``cost`` is
-    whole again when it returns, or raises."""
+    first; costs are never negative), and no other state's cost is written (a repaired field maps the unblocked
+    one copy-on-write, so a page written is a page copied); ``cost`` is whole again when it returns, or raises."""
     cdef Py_ssize_t nr = redo.shape[0], i, e, s, t, nb = 0, m, got = 0, sp = 0, k, kk, nring, q, edges = 0
     cdef int l, r, head, pending = 0, n_ent = 0
     cdef double nd, d0, inv_w, dr
@@ -170,18 +170,20 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
         for i in range(nr):
             cost[redo[i]] = -<float>(i + 1)
             dist[i] = INF
-        for i in range(nr):  # the seeds: a finite cost not yet negated, not in the mask
+        for i in range(nr):  # the seeds: a finite cost, not negated (not a redone state), not in the mask
             s = redo[i]
             for e in range(fwd_ptr[s], fwd_ptr[s + 1]):
                 t = fwd_idx[e]
                 c = cost[t]
                 if not signbit(c) and c < INF and not mask[t]:
-                    cost[t] = -c  # 0 becomes -0: marked too
-                    border[nb] = t
-                    nb += 1
-        for i in range(nb):
-            cost[border[i]] = -cost[border[i]]
-        border_arr[:nb].sort()
+                    border[got] = t
+                    got += 1
+        border_arr[:got].sort()  # each once, ascending (no mark written: a seed's page is not the field's to copy)
+        for i in range(got):
+            if i == 0 or border[i] != border[i - 1]:
+                border[nb] = border[i]
+                nb += 1
+        got = 0
         m = nr + nb
         for i in range(nr):
             nodes[i] = redo[i]
