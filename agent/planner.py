@@ -21,7 +21,7 @@ the decremental half of the incremental search the paper's AD* does:
   built) picks by the same rule.
 
 A denied corridor shadows 2-16 % of env1's states, so the repair searches that much rather than every state:
-11x faster than a fresh Dijkstra at 0.25 m, 12x at 0.1 m (``voronav bench planner``).
+10-12x faster than a fresh Dijkstra at 0.25 m, 11-12x at 0.1 m (``voronav bench planner``).
 The repaired field is a function of the unblocked field and the blocked set alone (never of which fields happen
 to be cached), so runs stay deterministic. Results are cached per (goal, blocked set).
 """
