@@ -129,11 +129,11 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
     No scratch the lattice's size: while it runs, a redone state's cost holds its number, negated (-1 for the
     first; costs are never negative), and no other state's cost is written (a repaired field maps the unblocked
     one copy-on-write, so a page written is a page copied); ``cost`` is whole again when it returns, or raises."""
-    cdef Py_ssize_t nr = redo.shape[0], i, e, s, t, nb = 0, m, got = 0, sp = 0, k, kk, nring, q, edges = 0
+    cdef Py_ssize_t nr = redo.shape[0], i, e, s, t, nb = 0, m, got = 0, cand = 0, sp = 0, k, kk, nring, q, edges = 0
     cdef int l, r, head, pending = 0, n_ent = 0
     cdef double nd, d0, inv_w, dr
     cdef float c
-    cdef bint ok = True, coded = False
+    cdef bint ok = True
     if nr >= (1 << 24):
         return None  # numbers a float32 cannot hold exactly
     for i in range(nr):
@@ -166,7 +166,6 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
     cdef long long[::1] nxt = nxt_arr
     cdef int[::1] order
     try:
-        coded = True
         for i in range(nr):
             cost[redo[i]] = -<float>(i + 1)
             dist[i] = INF
@@ -176,14 +175,13 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
                 t = fwd_idx[e]
                 c = cost[t]
                 if not signbit(c) and c < INF and not mask[t]:
-                    border[got] = t
-                    got += 1
-        border_arr[:got].sort()  # each once, ascending (no mark written: a seed's page is not the field's to copy)
-        for i in range(got):
+                    border[cand] = t
+                    cand += 1
+        border_arr[:cand].sort()  # each once, ascending (no mark written: a seed's page is not the field's to copy)
+        for i in range(cand):
             if i == 0 or border[i] != border[i - 1]:
                 border[nb] = border[i]
                 nb += 1
-        got = 0
         m = nr + nb
         for i in range(nr):
             nodes[i] = redo[i]
@@ -244,10 +242,9 @@ def search(const int[::1] rev_ptr, const int[::1] rev_idx, const double[::1] rev
                     k = <Py_ssize_t>((dist[order[sp]] - d0) * inv_w)  # on to the next seed's bucket
                 else:
                     k += 1
-    finally:
-        if coded:  # the redone states' costs back: inf, or what the search found below
-            for i in range(nr):
-                cost[redo[i]] = INF
+    finally:  # the redone states' costs back (inf on entry), whatever happened; what was found is written below
+        for i in range(nr):
+            cost[redo[i]] = INF
     if not ok:
         return None
     for i in range(nr):
