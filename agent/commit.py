@@ -219,6 +219,20 @@ class Commitment:
                 times.append(t + dt + tt)
         return np.asarray(pts), np.asarray(times)
 
+    def reaches(self, t: float, near: Callable[[np.ndarray], np.ndarray]) -> float | None:
+        """The earliest sim time from ``t`` the robot can be at a point for which ``near`` (on an (k, 2) array)
+        is true, by its newest binding run: it is never ahead of that run's schedule, so not before the sample
+        preceding the first that is near, and not before the run's end when none is. None when nothing binds
+        (nothing is promised). Corridor bookings time their entry by it (``CorridorClient.update``)."""
+        self._expire(t)
+        if not self._binding:
+            return None
+        a = self._binding[-1]
+        hit = np.flatnonzero(near(a.pts))
+        if hit.size == 0:
+            return max(t, a.t + a.h)
+        return max(t, a.t + (int(hit[0]) - 1) * self.params.sample)
+
     # ------------------------------------------------------------------ the tick
     def drive(self, t: float, pose: np.ndarray, v_now: float, w_now: float, wanted: tuple[float, float],
               cell: HalfPlanes | None) -> tuple[float, float]:

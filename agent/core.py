@@ -31,6 +31,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
 from voronav.agent import deadlock
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
@@ -274,11 +275,12 @@ class AgentCore:
         stop_index = None
         xy = (st.x, st.y)
         if gate is not None:
-            out = gate.sync(t, tracker, xy, obs.replies)
+            reaches = self._reaches(t)
+            out = gate.sync(t, tracker, xy, obs.replies, reaches)
             requests += out.requests
             if out.blocked_changed:
                 self._replan(pose, t)
-                out = gate.sync(t, tracker, xy)
+                out = gate.sync(t, tracker, xy, (), reaches)
                 requests += out.requests
             stop_index = out.stop_index
         if flags.congestion and t - self.last_replan >= cfg.replan_period - 1e-9 and not self.waiting:
@@ -286,7 +288,7 @@ class AgentCore:
             self.navigator.congestion_replan(pose, nb, tracker, gate.behind(xy) if gate is not None else ())
             tracker.update_progress(pose[:2])
             if gate is not None:
-                out = gate.sync(t, tracker, xy)
+                out = gate.sync(t, tracker, xy, (), reaches)
                 requests += out.requests
                 stop_index = out.stop_index
 
@@ -624,6 +626,16 @@ class AgentCore:
             return buffered_voronoi_cell(xy, cfg.robot_radius, pts, nb.r, buf, self_id=self.id,
                                          neighbour_ids=nb.ids)
         return cell_at
+
+    def _reaches(self, t: float):
+        """Variant commit (keeping its runs): when its newest binding run lets the robot be in a corridor, the
+        corridor's polygon padded by the tube and the quantum (what a receiver allows); None otherwise."""
+        c = self.commitment
+        if c is None or not self.variant.keep:
+            return None
+        pad = self.cfg.commit.tube + self.cfg.commit.quantum
+        by_id = self.gate.by_id
+        return lambda cid: c.reaches(t, lambda pts: shapely.dwithin(by_id[cid].polygon, shapely.points(pts), pad))
 
     def _commit(self, t: float, pose: np.ndarray, st: RobotState, v: float, w: float, cell: HalfPlanes | None,
                 beacon: Beacon, free) -> tuple[float, float, Beacon]:

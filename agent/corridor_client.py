@@ -18,6 +18,7 @@ door all that time, while the robots of the room behind it waited to come out th
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -55,7 +56,8 @@ class CorridorParams:
     exit_clearance: float = 1.0  # keep a booking until this far out of the corridor, clear of its mouth (m)
     error_block: float = 2.0  # an ERROR reply (e.g. the service unreachable) blocks the corridor this long (s)
     # A holder that gets no nearer the entry for ``lapse_after`` s of its slot (boxed in at the mouth) gives its
-    # booking up and leaves the corridor to the other direction for ``handover`` s before it books again
+    # booking up and leaves the corridor to the other direction for ``handover`` s before it books again; a
+    # robot of its direction releasing the corridor meanwhile counts as progress (its queue moves)
     lapse_after: float = 40.0
     lapse_progress: float = 0.2  # m nearer the entry that counts as progress
     handover: float = 15.0
@@ -68,6 +70,8 @@ class CorridorParams:
         """The chain gap in effect (m)."""
         return self.standoff + self.exit_clearance if self.chain_gap is None else self.chain_gap
 
+
+Reaches = Callable[[int], "float | None"]  # corridor id -> the earliest sim time the robot can be in it
 
 ALONG = 1.0  # m along a corridor's axis that make a pass through it a passage (see path_crossings)
 
@@ -116,7 +120,7 @@ class _Booking:
     entered: bool = False
     granted_end: float | None = None  # end of the lease last granted (kept while an extension is pending)
     nearest: float = float("inf")  # the nearest the robot has come to the entry (m along its path) ...
-    progress_at: float = 0.0  # ... and when it last came nearer by ``lapse_progress``
+    progress_at: float = 0.0  # ... and when it last came nearer by ``lapse_progress`` (or its queue moved)
 
 
 @dataclass
@@ -173,6 +177,7 @@ class CorridorClient:
         self._seq = 0
         self._now = 0.0
         self._xy = (float("nan"), float("nan"))
+        self._reaches: Reaches | None = None
         self._crossings_for: tuple[int, list[Crossing]] | None = None
         self._chains_for: tuple[int, list[list[Crossing]]] | None = None
 
@@ -206,9 +211,12 @@ class CorridorClient:
 
     # ------------------------------------------------------------------ the tick
     def update(self, t: float, path: Path, path_id: int, progress: int, xy: tuple[float, float],
-               replies: list[ReservationReply]) -> ClientOutput:
-        """Advance the corridor logic by one tick (see the module docstring)."""
+               replies: list[ReservationReply], reaches: Reaches | None = None) -> ClientOutput:
+        """Advance the corridor logic by one tick (see the module docstring). ``reaches(corridor)``: the earliest
+        sim time the robot's committed run lets it be in that corridor (None: nothing promised); a booking's
+        exit is then timed from the later of that and the path's entry time (variant ``commit``)."""
         p = self.params
+        self._reaches = reaches
         self._now = t
         self._xy = xy
         out = ClientOutput()
@@ -260,6 +268,12 @@ class CorridorClient:
         to_entry = float(path.s[cr.entry_index] - path.s[min(progress, path.s.size - 1)])
         t_entry = max(0.0, float(path.t[cr.entry_index] - path.t[progress]))
         t_exit = max(t_entry, float(path.t[cr.exit_index] - path.t[progress]))
+        if self._reaches is not None:
+            # committed: the robot enters no sooner than its run lets it, and leaves the corridor's length later;
+            # the booking still starts at the path's (full-speed) entry, so it only grows (it covers the robot)
+            at = self._reaches(cr.corridor)
+            if at is not None and at - t > t_entry:
+                t_exit += at - t - t_entry
         end = t + t_exit * p.slack + p.margin
         b = self.bookings.get(cr.corridor)
         if b is not None and b.state == BookingState.GRANTED and not b.entered and b.end < t:
@@ -303,6 +317,9 @@ class CorridorClient:
         if rep.status == GRANTED:
             if b.granted_end is None:  # a first grant: progress towards the entry is measured from now
                 b.progress_at = t
+            # a robot of my direction left the corridor: the queue I wait in moves, which is progress (else a
+            # robot behind a long convoy hands over a corridor its own direction still holds)
+            b.progress_at = max(b.progress_at, min(rep.queue_moved, t))
             b.state, b.start, b.end, b.granted_end = BookingState.GRANTED, rep.start, rep.end, rep.end
             self.grants += 1
         elif b.op == EXTEND and b.granted_end is not None:

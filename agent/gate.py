@@ -20,7 +20,7 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.ops import substring
 
-from voronav.agent.corridor_client import ClientOutput, CorridorClient, CorridorParams
+from voronav.agent.corridor_client import ClientOutput, CorridorClient, CorridorParams, Reaches
 from voronav.agent.neighbours import Neighbours
 from voronav.agent.tracker import PathTracker
 from voronav.world.corridors import Corridor
@@ -70,14 +70,15 @@ class CorridorGate:
 
     # ------------------------------------------------------------------ bookings
     def sync(self, t: float, tracker: PathTracker, xy: tuple[float, float],
-             replies: list[ReservationReply] | tuple = ()) -> ClientOutput:
+             replies: list[ReservationReply] | tuple = (), reaches: Reaches | None = None) -> ClientOutput:
         """Advance the bookings for the tracker's path and position (and the replies received), the requests to
         send and the stop point. Called again after the path changes within a tick; a call that would see the
-        very same path, progress, position and time, with no replies, changes nothing and is skipped."""
+        very same path, progress, position and time, with no replies, changes nothing and is skipped.
+        ``reaches``: when the robot's committed run lets it be in a corridor (see ``CorridorClient.update``)."""
         key = (t, tracker.path_id, tracker.progress, xy)
         if not replies and self._last is not None and key == self._synced:
             return ClientOutput(stop_index=self._last.stop_index)
-        out = self.client.update(t, tracker.path, tracker.path_id, tracker.progress, xy, list(replies))
+        out = self.client.update(t, tracker.path, tracker.path_id, tracker.progress, xy, list(replies), reaches)
         self._synced, self._last = key, out
         return out
 

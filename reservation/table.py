@@ -111,6 +111,8 @@ class ReservationTable:
         self.remember = remember
         self._bookings: dict[int, dict[int, Booking]] = {c: {} for c in self.corridor_ids}
         self._replies: OrderedDict[tuple[Any, str], ReservationReply] = OrderedDict()
+        # (corridor, direction) -> (sim time, robot) of the last release of a booking in that direction
+        self._released: dict[tuple[int, int], tuple[float, int]] = {}
         self._stats = {"granted": 0, "denied": 0, "errors": 0, "released": 0, "expired": 0,
                        "revoked": 0, "duplicates": 0}
 
@@ -193,6 +195,9 @@ class ReservationTable:
                end: float | None = None, reason: str = "", conflicts: list[Booking] | None = None
                ) -> ReservationReply:
         holder, holder_direction, until = -1, 0, 0.0
+        moved, by = (-1.0, -1) if status == ERROR else self._released.get((req.corridor, req.direction), (-1.0, -1))
+        if by == req.robot:
+            moved = -1.0  # its own release says nothing about the queue it waits in
         if conflicts:
             latest = max(conflicts, key=lambda b: (b.end, -b.robot))  # latest end, lowest robot id on ties
             holder, holder_direction, until = latest.robot, latest.direction, latest.end
@@ -200,7 +205,7 @@ class ReservationTable:
             robot=req.robot, t=now, request_id=req.request_id, status=status, corridor=req.corridor,
             direction=req.direction, start=req.start if start is None else start,
             end=req.end if end is None else end, holder=holder, holder_direction=holder_direction,
-            until=until, reason=reason)
+            until=until, reason=reason, queue_moved=moved)
 
     def _conflicts(
         self, corridor: int, robot: int, direction: int, start: float, end: float
@@ -238,6 +243,8 @@ class ReservationTable:
 
     def _release(self, req: ReservationRequest, now: float) -> ReservationReply:
         old = self._bookings[req.corridor].pop(req.robot, None)
+        if old is not None:
+            self._released[(req.corridor, old.direction)] = (now, req.robot)
         reason = "released" if old is not None else "nothing to release: robot held no booking"
         return self._reply(req, now, RELEASED, reason=reason)
 

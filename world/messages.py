@@ -18,8 +18,8 @@ import msgpack
 
 from voronav.world.errors import VoronavError
 
-PROTOCOL_VERSION = 5  # 2: optional fields (None), corridor states as messages, wait reports; 3: make-way asks;
-# 4: committed runs in beacons; 5: a tick may carry its robot's beacons
+PROTOCOL_VERSION = 6  # 2: optional fields (None), corridor states as messages, wait reports; 3: make-way asks;
+# 4: committed runs in beacons; 5: a tick may carry its robot's beacons; 6: replies say when the queue last moved
 
 
 # ------------------------------------------------------------------------------------------- vocabularies
@@ -176,7 +176,9 @@ class ReservationRequest:
 
 @dataclass(frozen=True)
 class ReservationReply:
-    """The service's answer. A denial names who holds the corridor, in which direction, until when."""
+    """The service's answer. A denial names who holds the corridor, in which direction, until when.
+    ``queue_moved``: the last sim time another robot released a booking of this corridor in the request's
+    direction (-1: none yet), so a robot queued behind robots going its way knows that its queue moves."""
 
     TAG: ClassVar[str] = "resv_rep"
     robot: int
@@ -191,6 +193,7 @@ class ReservationReply:
     holder_direction: int = 0
     until: float = 0.0
     reason: str = ""
+    queue_moved: float = -1.0
 
 
 @dataclass(frozen=True)

@@ -197,6 +197,29 @@ def test_a_holder_that_gets_no_nearer_the_entry_hands_the_corridor_over():
     assert [r.op for r in c.update(32.0, path, 1, k, (5.0, 9.0), []).requests] == [BOOK]  # ... for 15 s
 
 
+def test_a_holder_queued_behind_robots_of_its_direction_keeps_its_booking_while_they_come_out():
+    """The queue rule: a robot standing at the mouth behind a convoy going its way gets no nearer the entry,
+    but its replies say that robots of its direction keep releasing the corridor: that is progress, and it
+    does not hand over a corridor its own direction holds. Once they stop coming out, it lapses as before."""
+    path = _down_path()
+    c = CorridorClient(3, CORRIDORS, CorridorParams(lapse_after=15.0, handover=15.0))
+    k = int(np.argmin(np.abs(path.y - 9.0)))
+    moved, replies, released_at = -1.0, [], None
+    for t in np.arange(0.0, 70.0, 0.5):
+        t = float(t)
+        out = c.update(t, path, 1, k, (5.0, 9.0), replies)
+        if any(r.op == RELEASE for r in out.requests):
+            released_at = t
+            break
+        if t < 40.0:
+            moved = t  # robots ahead come out until 40 s, then no more
+        # the service grants every request a short lease (so the robot renews it every few seconds)
+        replies = [ReservationReply(3, t, r.request_id, GRANTED, r.corridor, r.direction, r.start, t + 5.0,
+                                    queue_moved=moved) for r in out.requests]
+    assert c.lapses == 1 and released_at is not None
+    assert 40.0 + 15.0 <= released_at <= 40.0 + 15.0 + 5.0  # 15 s after the queue last moved, not at 15 s
+
+
 def test_a_holder_waiting_for_its_slot_or_driving_in_keeps_it():
     path = _down_path()
     c = CorridorClient(3, CORRIDORS, CorridorParams(lapse_after=15.0))

@@ -99,6 +99,25 @@ def test_own_booking_never_conflicts_and_is_replaced(table):
     assert table.bookings() == [(0, 1, BACKWARD, 3.0, 9.0)]
 
 
+def test_a_reply_says_when_another_robot_of_its_direction_last_released_the_corridor(table):
+    """The queue rule's input (agent/corridor_client.py): a robot queued behind robots going its way learns
+    from its replies that they keep leaving the corridor; its own release and the other direction's do not
+    count, nor does a release of nothing."""
+    assert table.handle(req(1, BOOK, 0, FORWARD, 1.0, 20.0), 1.0).queue_moved == -1.0  # none yet
+    table.handle(req(2, BOOK, 0, FORWARD, 1.0, 20.0), 1.0)
+    table.handle(req(5, RELEASE, 0, FORWARD, 2.0, 2.0), 2.0)  # held nothing: no mark
+    assert table.handle(req(2, EXTEND, 0, FORWARD, 1.0, 21.0), 3.0).queue_moved == -1.0
+    table.handle(req(1, RELEASE, 0, FORWARD, 5.0, 5.0), 5.0)  # robot 1 came out
+    assert table.handle(req(2, EXTEND, 0, FORWARD, 1.0, 25.0), 6.0).queue_moved == 5.0
+    rep = table.handle(req(3, BOOK, 0, BACKWARD, 6.0, 40.0), 6.0)  # the other direction: not its queue
+    assert rep.status == DENIED and rep.queue_moved == -1.0
+    assert table.handle(req(3, BOOK, 1, FORWARD, 6.0, 40.0), 6.0).queue_moved == -1.0  # another corridor
+    table.handle(req(2, RELEASE, 0, FORWARD, 7.0, 7.0), 7.0)
+    assert table.handle(req(2, BOOK, 0, FORWARD, 8.0, 20.0), 8.0).queue_moved == -1.0  # its own release
+    assert table.handle(req(4, BOOK, 0, FORWARD, 8.0, 20.0), 8.0).queue_moved == 7.0
+    assert table.handle(req(4, BOOK, 9, FORWARD, 8.0, 20.0), 8.0).queue_moved == -1.0  # an error: nothing
+
+
 def test_back_to_back_opposite_bookings_granted(table):
     assert table.handle(req(1, BOOK, 0, FORWARD, 2.0, 8.0), 1.0).status == GRANTED
     assert table.handle(req(2, BOOK, 0, BACKWARD, 8.5, 12.0), 1.0).status == GRANTED
