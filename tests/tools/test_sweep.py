@@ -224,42 +224,60 @@ def test_animation_and_paths_picture(tmp_path, capsys):
     assert main(["animate", str(mcap), "-o", str(tmp_path / "a.avi")]) == 2
 
 
+def _books_corridors(variant: str) -> bool:
+    from voronav.agent.variant import VariantFlags
+
+    return VariantFlags.of(variant).corridors
+
+
+def _versions_by_layer(rows) -> tuple[dict, dict]:
+    """The code versions that made a study's rows of variants that book corridors, and of those that do not."""
+    from voronav.world.provenance import versions_of
+
+    return (versions_of([r for r in rows if _books_corridors(r["variant"])]),
+            versions_of([r for r in rows if not _books_corridors(r["variant"])]))
+
+
 def test_the_lag_study_table_is_the_committed_sweep():
     """docs/lag-study.md's table is `voronav summary --markdown` of docs/lag-sweep.csv, cell for cell: every
-    variant of the study and the baselines, every cell of the grid, made by one code version."""
+    variant of the study and the baselines, every cell of the grid. The rows of the variants that book corridors
+    (`full`, `commit`) were made by one code version and the others' by one (a change to the corridor layer
+    re-makes only the first; the re-runs below check that today's code makes both), and the doc names both."""
     from voronav.tools.sweep import markdown_table
-    from voronav.world.provenance import versions_of
 
     repo = Path(__file__).resolve().parents[2]
     doc = (repo / "docs" / "lag-study.md").read_text()
     rows = read_rows(repo / "docs" / "lag-sweep.csv")
     assert len(rows) == 315  # 7 variants x 5 delays x 3 losses x 3 seeds
     assert {r["variant"] for r in rows} == {"commit", "full", "congestion", "bvc-lag", "bvc", "orca", "independent"}
-    assert len(versions_of(rows)) == 1
+    booking, other = _versions_by_layer(rows)
+    assert len(booking) == 1 and len(other) == 1 and "unknown" not in booking and "unknown" not in other
+    for version in (*booking, *other):
+        assert f"`{version}`" in doc, version
     table = markdown_table(rows)
     assert table.splitlines()[0] == "| variant | loss | 0 ms | 100 ms | 200 ms | 500 ms | 1000 ms |"
     assert table in doc
 
 
 def test_every_csv_of_the_lag_study_is_one_code_version_whose_cells_the_doc_quotes():
-    """Each of the study's other grids (channels, jitter, ablations, env2, the MovingAI map) was made by one code
-    version: the main table's, or the one docs/lag-study.md names as having made them (the main table's code
-    with loops compiled to the same bits; that both make the same runs is what the re-runs below check, rows of
-    the main table and of the other tables alike). docs/lag-study.md's env2 and ablation cells (SR, makespan:
-    means over seeds) are theirs."""
+    """Each of the study's other grids (channels, jitter, ablations, env2, the MovingAI map) has its rows of
+    variants that book corridors made by the main table's version of them, and its other rows (jitter's
+    `bvc-lag`) by one version docs/lag-study.md names (the main table's baselines' code with loops compiled to
+    the same bits; that both make the same runs is what the re-runs below check). docs/lag-study.md's env2 and
+    ablation cells (SR, makespan: means over seeds) are theirs."""
     from statistics import mean
-
-    from voronav.world.provenance import versions_of
 
     repo = Path(__file__).resolve().parents[2]
     doc = (repo / "docs" / "lag-study.md").read_text()
-    main = versions_of(read_rows(repo / "docs" / "lag-sweep.csv"))
+    main_booking, _ = _versions_by_layer(read_rows(repo / "docs" / "lag-sweep.csv"))
     for name in ("channels", "jitter", "ablation", "env2", "movingai"):
         rows = read_rows(repo / "docs" / f"lag-{name}.csv")
-        versions = versions_of(rows)
-        assert len(versions) == 1 and "unknown" not in versions, (name, versions)
-        version = next(iter(versions))
-        assert version in main or f"`{version}`" in doc, (name, version)
+        booking, other = _versions_by_layer(rows)
+        assert booking == {next(iter(main_booking)): len([r for r in rows if _books_corridors(r["variant"])])}, \
+            (name, booking)
+        assert len(other) <= 1 and "unknown" not in other, (name, other)
+        for version in other:
+            assert f"`{version}`" in doc, (name, version)
         if name in ("ablation", "env2"):
             cells: dict = {}
             for r in rows:
@@ -296,14 +314,14 @@ def _rerun_exactly(tmp_path, row: dict) -> None:
     ("congestion", 200.0, 0.3, 2),
 ])
 def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path, variant, delay, loss, seed):
-    """docs/lag-sweep.csv was made by one version of the code (its rows say which); re-running a few of its rows
-    with today's code gives every metric exactly. When this fails the study is stale: re-make it (`voronav
-    sweep`, see docs/lag-study.md) rather than editing the expectation."""
-    from voronav.world.provenance import versions_of
-
+    """docs/lag-sweep.csv was made by two versions of the code (its rows say which: one for the variants that
+    book corridors, one for the rest); re-running a few of its rows, of both, with today's code gives every
+    metric exactly. When this fails the study is stale: re-make it (`voronav sweep`, see docs/lag-study.md)
+    rather than editing the expectation."""
     repo = Path(__file__).resolve().parents[2]
     rows = read_rows(repo / "docs" / "lag-sweep.csv")
-    assert len(versions_of(rows)) == 1 and "unknown" not in versions_of(rows)  # one code version made it all
+    booking, other = _versions_by_layer(rows)
+    assert len(booking) == 1 and len(other) == 1 and "unknown" not in booking and "unknown" not in other
     _rerun_exactly(tmp_path, next(r for r in rows if r["variant"] == variant and r["beacon_delay_ms"] == delay
                                   and r["loss"] == loss and r["seed"] == seed))
 
@@ -311,6 +329,7 @@ def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path,
 @pytest.mark.slow
 @pytest.mark.parametrize("name, variant, beacon, resv, jitter, seed", [
     ("jitter", "full", 100.0, 100.0, 50.0, 1),  # rows that take seconds, not minutes
+    ("jitter", "bvc-lag", 100.0, 100.0, 50.0, 1),  # a row of the other version (it books no corridor)
     ("channels", "commit", 0.0, 500.0, 0.0, 0),
     ("env2", "full", 0.0, 0.0, 0.0, 0),
 ])
