@@ -37,7 +37,7 @@ from voronav.agent import deadlock
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
 from voronav.agent.commit import Commitment, CommitParams, encode_run, predicted, run_horizon, swept
 from voronav.agent.congestion import CongestionParams
-from voronav.agent.control import ControllerParams, UnicycleLimits, relaxed_cell, track
+from voronav.agent.control import ControllerParams, UnicycleLimits, track
 from voronav.agent.corridor_client import CorridorParams
 from voronav.agent.deadlock import DeadlockParams, DeadlockResolver
 from voronav.agent.gate import CorridorGate, GateParams
@@ -409,12 +409,7 @@ class AgentCore:
     def _step_aside(self, t: float, pose: np.ndarray, b: Beacon, nb: Neighbours) -> bool:
         """Drive to the nearest free spot clear of the asker's path ahead (found as a robot making way at its goal
         finds one) when the way there and the spot enter no corridor the robot holds no lease of."""
-        # the spot and the way there inside the cell the controller keeps the robot in (relaxed as it relaxes
-        # it): a route whose first leg creeps towards the asker's plane is never driven, and the standoff stays
-        cell = self.last_cell
-        within = relaxed_cell(cell, pose[:2], self.cfg.control.stop_margin) if cell is not None and len(cell) \
-            else None
-        route = self.make_way.route_to_spot(np.asarray(pose[:2], float), [b], nb, within)
+        route = self.make_way.route_to_spot(np.asarray(pose[:2], float), [b], nb)
         if route is None or (self.gate is not None and
                              not all(self.gate.allowed_from(pose[:2], q) for q in route)):
             return False
