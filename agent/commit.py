@@ -223,7 +223,7 @@ class Commitment:
         """The earliest sim time from ``t`` the robot can be at a point for which ``near`` (on an (k, 2) array)
         is true, by its newest binding run: it is never ahead of that run's schedule, so not before the sample
         preceding the first that is near, and not before the run's end when none is. None when nothing binds
-        (nothing is promised). Corridor bookings time their entry by it (``CorridorClient.update``)."""
+        (nothing is promised). Corridor bookings time their exit by it (``CorridorClient.update``)."""
         self._expire(t)
         if not self._binding:
             return None

@@ -177,7 +177,6 @@ class CorridorClient:
         self._seq = 0
         self._now = 0.0
         self._xy = (float("nan"), float("nan"))
-        self._reaches: Reaches | None = None
         self._crossings_for: tuple[int, list[Crossing]] | None = None
         self._chains_for: tuple[int, list[list[Crossing]]] | None = None
 
@@ -216,7 +215,6 @@ class CorridorClient:
         sim time the robot's committed run lets it be in that corridor (None: nothing promised); a booking's
         exit is then timed from the later of that and the path's entry time (variant ``commit``)."""
         p = self.params
-        self._reaches = reaches
         self._now = t
         self._xy = xy
         out = ClientOutput()
@@ -244,7 +242,7 @@ class CorridorClient:
             if in_chain or not any(cr.corridor in self.blocked_until for cr in live):
                 for cr in live:
                     wanted.add(cr.corridor)
-                    self._book_crossing(t, path, progress, xy, cr, to_chain, out)
+                    self._book_crossing(t, path, progress, xy, cr, to_chain, out, reaches)
             if not in_chain and not all(self.holds(cr.corridor) for cr in live):
                 limit = path.s[live[0].entry_index] - p.standoff
                 out.stop_index = int(max(progress, np.searchsorted(path.s, limit, side="right") - 1))
@@ -262,19 +260,24 @@ class CorridorClient:
         return out
 
     def _book_crossing(self, t: float, path: Path, progress: int, xy: tuple[float, float], cr: Crossing,
-                       to_chain: float, out: ClientOutput) -> None:
+                       to_chain: float, out: ClientOutput, reaches: Reaches | None = None) -> None:
         """Book, resend, extend, hand over or re-book one corridor of a chain (see :meth:`update`)."""
         p = self.params
         to_entry = float(path.s[cr.entry_index] - path.s[min(progress, path.s.size - 1)])
         t_entry = max(0.0, float(path.t[cr.entry_index] - path.t[progress]))
         t_exit = max(t_entry, float(path.t[cr.exit_index] - path.t[progress]))
-        if self._reaches is not None:
-            # committed: the robot enters no sooner than its run lets it, and leaves the corridor's length later;
-            # the booking still starts at the path's (full-speed) entry, so it only grows (it covers the robot)
-            at = self._reaches(cr.corridor)
-            if at is not None and at - t > t_entry:
-                t_exit += at - t - t_entry
-        end = t + t_exit * p.slack + p.margin
+
+        def lease_end() -> float:
+            """The end to ask for (only on the ticks that book or extend: ``reaches`` is a geometry query)."""
+            exit_ = t_exit
+            if reaches is not None:
+                # committed: the robot enters no sooner than its run lets it, and leaves the corridor's length
+                # later; the booking still starts at the path's (full-speed) entry, so it only grows
+                at = reaches(cr.corridor)
+                if at is not None and at - t > t_entry:
+                    exit_ += at - t - t_entry
+            return t + exit_ * p.slack + p.margin
+
         b = self.bookings.get(cr.corridor)
         if b is not None and b.state == BookingState.GRANTED and not b.entered and b.end < t:
             del self.bookings[cr.corridor]  # the lease lapsed before we got there: book again
@@ -296,7 +299,7 @@ class CorridorClient:
         if b is None:
             if to_chain <= p.reserve_distance and cr.corridor not in self.blocked_until \
                     and cr.corridor not in self.handing_over:
-                req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry, end)
+                req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry, lease_end())
                 self.bookings[cr.corridor] = _Booking(cr.corridor, cr.direction, req.request_id,
                                                       BookingState.PENDING, t, BOOK, req.start, req.end)
                 out.requests.append(req)
@@ -305,7 +308,7 @@ class CorridorClient:
             out.requests.append(self._request(t, b.op, b.corridor, b.direction, b.start, b.end, b.request_id))
             b.sent_at = t
         elif b.state == BookingState.GRANTED and b.end - t <= p.renew_before and t - b.sent_at >= p.retry_after:
-            req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(end, t + p.margin))
+            req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(lease_end(), t + p.margin))
             b.state, b.request_id, b.sent_at, b.op, b.end = BookingState.PENDING, req.request_id, t, EXTEND, req.end
             b.entered = b.entered or self.corridors[b.corridor].contains(*xy)
             out.requests.append(req)
