@@ -119,7 +119,7 @@ def track(pose: Sequence[float], v_now: float, omega_now: float, target: Sequenc
     # ---- (2) BVC: stop inside the cell
     safe = None
     if cell is not None and len(cell):
-        safe = StepsFrom(_relaxed_cell(cell, p, params.stop_margin), p)
+        safe = StepsFrom(relaxed_cell(cell, p, params.stop_margin), p)
         v_stop = _stopping_speed_bound(safe, th, limits, dt)
 
         def bound(omega: float) -> float:
@@ -163,7 +163,7 @@ def keep_clear(clearance: Clearance, p: np.ndarray, th: float, v: float, w: floa
     return v, w
 
 
-def _relaxed_cell(cell: HalfPlanes, p: np.ndarray, margin: float) -> HalfPlanes:
+def relaxed_cell(cell: HalfPlanes, p: np.ndarray, margin: float) -> HalfPlanes:
     """The cell shrunk by ``margin``, except that a plane the robot already violates becomes "get no closer".
 
     Without the relaxation a robot inside the margin band (or outside a cell inflated by lag) could not move at all,

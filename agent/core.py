@@ -37,7 +37,7 @@ from voronav.agent import deadlock
 from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
 from voronav.agent.commit import Commitment, CommitParams, encode_run, predicted, run_horizon, swept
 from voronav.agent.congestion import CongestionParams
-from voronav.agent.control import ControllerParams, UnicycleLimits, track
+from voronav.agent.control import ControllerParams, UnicycleLimits, relaxed_cell, track
 from voronav.agent.corridor_client import CorridorParams
 from voronav.agent.deadlock import DeadlockParams, DeadlockResolver
 from voronav.agent.gate import CorridorGate, GateParams
@@ -186,6 +186,9 @@ class AgentCore:
         # whose beacons name it in turn (a standoff), since when and where it stood then
         self._held_by: tuple[float, tuple[int, ...]] = (-math.inf, ())
         self._standoff: dict[int, tuple[float, float, float]] = {}
+        # variant commit: the robots that held it back, when last, since it stood at (x, y) (see _held_lately)
+        self._held_lately: tuple[float, float, dict[int, float]] = (math.nan, math.nan, {})
+        self._asker_seen: dict[int, float] = {}  # variant commit: when each standoff's asker last named it
         self._aim_memo: tuple | None = None  # (path, progress, its aim points): see _aim_ahead
         self.last_cell: HalfPlanes | None = None  # the Buffered Voronoi Cell of the last tick (telemetry)
         self._sweeps: list | None = None  # variant commit: where each neighbour can be now (commit.swept)
@@ -363,12 +366,15 @@ class AgentCore:
         when the standoff lasts ``standoff_escalate`` times as long (the other found no way clear of its
         path)."""
         p = self.cfg.deadlock
-        if wait is WaitKind.NONE or not wait_on or self.resolver.backing_off:
+        lately = self.commitment is not None and wait is not WaitKind.NONE and not self.resolver.backing_off
+        if (wait is WaitKind.NONE or not wait_on or self.resolver.backing_off) and not lately:
             self._held_by = (t, ())
             self._standoff = {}
             return
         still = {int(r): float(s) for r, s in zip(nb.ids, nb.still)} if nb.still is not None else {}
         held = tuple(int(r) for r in wait_on if int(r) in still)
+        if lately:
+            held = self._lately(t, pose, held, still)
         self._held_by = (t, held)
         found: dict[int, tuple[float, float, float]] = {}
         for rid in self._askers(held, still):
@@ -376,7 +382,17 @@ class AgentCore:
             if math.hypot(pose[0] - x0, pose[1] - y0) > self.cfg.deadlock.stuck_progress:
                 since, x0, y0 = t, float(pose[0]), float(pose[1])
             found[rid] = (since, x0, y0)
+        if lately:  # a standoff heard through lagging beacons comes and goes: it lasts while the robot stands
+            grace = self._standoff_grace()
+            seen = {r: t for r in found}
+            for rid, (since, x0, y0) in self._standoff.items():
+                last = self._asker_seen.get(rid, since)
+                if rid not in found and rid in still and t - last <= grace and \
+                        math.hypot(pose[0] - x0, pose[1] - y0) <= self.cfg.deadlock.stuck_progress:
+                    found[rid], seen[rid] = (since, x0, y0), last
+            self._asker_seen = seen
         self._standoff = found
+        within = self._drivable(pose) if lately else None
         for rid, (since, _, _) in sorted(found.items()):
             if t - since < p.standoff_time or still[rid] < p.standoff_time:
                 continue
@@ -384,10 +400,39 @@ class AgentCore:
             if wait is WaitKind.CELL and self.id < rid and t - since < p.standoff_escalate * p.standoff_time:
                 continue
             rest = nb.ids != rid
-            if self.resolver.back_off(t, pose, beacon_path(b), b.radius, nb.p[rest], nb.r[rest]) or \
-                    self._step_aside(t, pose, b, nb):
+            if self.resolver.back_off(t, pose, beacon_path(b), b.radius, nb.p[rest], nb.r[rest], within) or \
+                    self._step_aside(t, pose, b, nb, within):
                 self._standoff = {}
+                self._held_lately = (math.nan, math.nan, {})
                 return
+
+    def _lately(self, t: float, pose: np.ndarray, held: tuple[int, ...], still: Mapping[int, float]
+                ) -> tuple[int, ...]:
+        """Variant commit: the robots holding it back now and those that did within the standoff grace while it
+        has stood where it stands (beacons that name a robot's waits arrive late and with gaps; a robot whose
+        wait flips between two neighbours, or to a booking not yet answered, still stands in the same
+        standoff)."""
+        x0, y0, last = self._held_lately
+        if math.isnan(x0) or math.hypot(pose[0] - x0, pose[1] - y0) > self.cfg.deadlock.stuck_progress:
+            x0, y0, last = float(pose[0]), float(pose[1]), {}
+        for rid in held:
+            last[rid] = t
+        grace = self._standoff_grace()
+        last = {r: s for r, s in last.items() if t - s <= grace}
+        self._held_lately = (x0, y0, last)
+        return tuple(sorted(r for r in last if r in still))
+
+    def _standoff_grace(self) -> float:
+        """How long a standoff outlives the beacons that show it (variant commit): the standoff time and a
+        round trip of the delay its commitment covers."""
+        return self.cfg.deadlock.standoff_time + 2.0 * self.commitment.h
+
+    def _drivable(self, pose: np.ndarray) -> HalfPlanes | None:
+        """The cell the controller keeps the robot in (relaxed as it relaxes it): a way out of a standoff that
+        leaves it is never driven, and the robot would stand in its standoff thinking it makes way."""
+        cell = self.last_cell
+        return relaxed_cell(cell, pose[:2], self.cfg.control.stop_margin) if cell is not None and len(cell) \
+            else None
 
     def _askers(self, held: tuple[int, ...], still: Mapping[int, float]) -> list[int]:
         """The still robots heard that name this one as holding them back and are reached from it along the
@@ -406,10 +451,12 @@ class AgentCore:
             reached.update(frontier)
         return sorted(r for r in reached if r in still and self.id in waits(r))
 
-    def _step_aside(self, t: float, pose: np.ndarray, b: Beacon, nb: Neighbours) -> bool:
+    def _step_aside(self, t: float, pose: np.ndarray, b: Beacon, nb: Neighbours,
+                    within: HalfPlanes | None = None) -> bool:
         """Drive to the nearest free spot clear of the asker's path ahead (found as a robot making way at its goal
-        finds one) when the way there and the spot enter no corridor the robot holds no lease of."""
-        route = self.make_way.route_to_spot(np.asarray(pose[:2], float), [b], nb)
+        finds one) when the way there and the spot enter no corridor the robot holds no lease of (and stay in
+        ``within`` when given)."""
+        route = self.make_way.route_to_spot(np.asarray(pose[:2], float), [b], nb, within)
         if route is None or (self.gate is not None and
                              not all(self.gate.allowed_from(pose[:2], q) for q in route)):
             return False

@@ -176,12 +176,14 @@ class DeadlockResolver:
 
     # ------------------------------------------------------------------ standoffs
     def back_off(self, t: float, pose: np.ndarray, other: np.ndarray, other_radius: float,
-                 behind: np.ndarray | None = None, behind_r: np.ndarray | None = None) -> bool:
+                 behind: np.ndarray | None = None, behind_r: np.ndarray | None = None,
+                 within: HalfPlanes | None = None) -> bool:
         """Start backing off along the trail to its first point clear of ``other`` (the other robot's position
         and path ahead, a polyline) by both radii and ``backoff_margin``; False (nothing done) when no point
         within ``backoff_max`` m of trail is, the way there enters a corridor the robot holds no lease of and
         does not stand in, or it passes within both radii and the margin of another robot (``behind``, (k, 2)
-        positions with radii ``behind_r``: a follower on its trail, that backing off would only push into)."""
+        positions with radii ``behind_r``: a follower on its trail, that backing off would only push into), or,
+        given ``within`` (a convex region: the cell the controller keeps the robot in), leaves it."""
         p = self.params
         need = self.radius + other_radius + p.backoff_margin
         if behind is None or len(behind) == 0:
@@ -199,6 +201,8 @@ class DeadlockResolver:
             if travelled > p.backoff_max or not self.allowed_from(pose[:2], q):
                 return False
             if len(behind) and bool(np.any(np.hypot(behind[:, 0] - q[0], behind[:, 1] - q[1]) < clear_of)):
+                return False
+            if within is not None and not bool(within.contains(q.reshape(1, 2))[0]):
                 return False
             route.append(q)
             if travelled >= p.backoff_min and float(distance_to_polyline(q[:1], q[1:], other)[0]) >= need:

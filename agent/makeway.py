@@ -33,6 +33,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from voronav.agent.bvc import HalfPlanes
 from voronav.agent.neighbours import Neighbours
 from voronav.world.messages import ARRIVED, MAKING_WAY, STOPPED, Beacon
 
@@ -242,14 +243,16 @@ class MakeWay:
         return True
 
     # ------------------------------------------------------------------ the grid search
-    def _search(self, xy: np.ndarray, nb: Neighbours):
-        """The free grid around ``xy`` and the way from ``xy`` to every cell: (X, Y, free, dist, predecessors,
-        start index)."""
+    def _search(self, xy: np.ndarray, nb: Neighbours, within: HalfPlanes | None = None):
+        """The free grid around ``xy`` (inside ``within`` when given) and the way from ``xy`` to every cell: (X, Y,
+        free, dist, predecessors, start index)."""
         p = self.params
         n = 2 * int(round(p.window / p.grid)) + 1
         offs = (np.arange(n) - n // 2) * p.grid
         X, Y = np.meshgrid(xy[0] + offs, xy[1] + offs)
         free = np.ones(X.shape, bool)
+        if within is not None and len(within):
+            free &= within.contains(np.column_stack([X.ravel(), Y.ravel()])).reshape(X.shape)
         if self.clearance is not None:
             free &= np.asarray(self.clearance(X, Y)) >= self.radius + p.wall_margin
         for j in range(len(nb)):
@@ -278,24 +281,26 @@ class MakeWay:
         cells.reverse()
         return np.column_stack([X.flat[cells], Y.flat[cells]])
 
-    def route_to_spot(self, xy: np.ndarray, askers: list[Beacon], nb: Neighbours) -> np.ndarray | None:
+    def route_to_spot(self, xy: np.ndarray, askers: list[Beacon], nb: Neighbours,
+                      within: HalfPlanes | None = None) -> np.ndarray | None:
         """The route to the nearest spot clear of every asker's path and of every neighbour; None if none.
-        The answer depends on nothing else (the walls are fixed), so the last one is kept: a robot in a standoff
-        asks again every tick, standing where it stood among neighbours that stand still too."""
+        ``within``: a convex region the route must stay in (a robot in a standoff: its cell, which its controller
+        keeps it in). The answer depends on nothing else (the walls are fixed), so the last one is kept: a robot
+        in a standoff asks again every tick, standing where it stood among neighbours that stand still too."""
         paths = [(beacon_path(b), float(b.radius)) for b in askers]
         key = (float(xy[0]), float(xy[1]), tuple((q.tobytes(), r) for q, r in paths), nb.p.tobytes(),
-               nb.r.tobytes())
+               nb.r.tobytes(), None if within is None else (within.normals.tobytes(), within.offsets.tobytes()))
         if self._spot_memo is not None and self._spot_memo[0] == key:
             route = self._spot_memo[1]
         else:
-            route = self._route_to_spot(xy, paths, nb)
+            route = self._route_to_spot(xy, paths, nb, within)
             self._spot_memo = (key, route)
         return None if route is None else route.copy()
 
-    def _route_to_spot(self, xy: np.ndarray, paths: list[tuple[np.ndarray, float]], nb: Neighbours
-                       ) -> np.ndarray | None:
+    def _route_to_spot(self, xy: np.ndarray, paths: list[tuple[np.ndarray, float]], nb: Neighbours,
+                       within: HalfPlanes | None = None) -> np.ndarray | None:
         p = self.params
-        X, Y, free, dist, pred, start = self._search(xy, nb)
+        X, Y, free, dist, pred, start = self._search(xy, nb, within)
         ok = free & np.isfinite(dist)
         for path, r in paths:
             ok &= distance_to_polyline(X, Y, path) >= self.radius + r + p.margin

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from shapely.geometry import Point
 
-from voronav.agent.bvc import buffered_voronoi_cell
+from voronav.agent.bvc import HalfPlanes, buffered_voronoi_cell
 from voronav.agent.core import AgentConfig, Observation, Telemetry, build_agent_core
 from voronav.agent.corridor_client import path_crossings
 from voronav.agent.deadlock import DeadlockParams, DeadlockResolver
@@ -321,6 +321,24 @@ def test_a_standoff_does_not_back_into_a_follower():
     assert not res.back_off(10.0, here, north, 0.3, follower, np.array([0.3])) and not res.backing_off
     far = np.array([[1.0, 2.0]])  # a robot off the trail does not stop it
     assert res.back_off(10.0, here, north, 0.3, far, np.array([0.3])) and res.backing_off
+
+
+def test_a_back_off_the_cell_would_not_let_the_robot_drive_is_not_started():
+    """Given the region the controller keeps the robot in (its relaxed cell), a back-off whose trail leaves it is
+    refused, so the standoff's other robot gets its turn; one inside it is started as before."""
+    tr = PathTracker()
+    tr.set_path(_line_path(3, 0, -2, 0))
+    res = DeadlockResolver(5, 0.3, DeadlockParams(stuck_time=100.0))
+    nb = Neighbours.moving([[0.0, -0.6]], [[0.0, 0.0]], [0.3])
+    for k, x in enumerate(np.arange(3.0, 0.29, -0.05)):
+        res.resolve(0.1 * k, np.array([x, 0.0, math.pi]), "cell", nb, False, tr, np.array([x - 0.5, 0.0]),
+                    replan=lambda: False, retarget=lambda: None)
+    here = np.array([0.3, 0.0, math.pi])
+    north = np.array([[0.0, -0.6], [0.0, 0.0], [0.0, 3.0]])
+    behind_plane = HalfPlanes(np.array([[1.0, 0.0]]), np.array([0.5]))  # x <= 0.5: a robot behind it
+    assert not res.back_off(10.0, here, north, 0.3, within=behind_plane) and not res.backing_off
+    roomy = HalfPlanes(np.array([[1.0, 0.0]]), np.array([2.0]))
+    assert res.back_off(10.0, here, north, 0.3, within=roomy) and res.backing_off
 
 
 # ------------------------------------------------------------------------------------------- corridor gate
@@ -675,3 +693,26 @@ def test_a_wait_for_cycle_of_three_is_a_standoff_and_the_robot_steps_aside(two_s
         end = route[-1]
         assert abs(end[1] - 10.5) >= 0.3 + 0.3 + core.cfg.make_way.margin - 1e-9  # clear of 2's path
         assert core._clearance(*end) >= 0.3 and math.hypot(end[0] - 2.5, end[1] - 9.8) >= 0.6  # free
+
+
+@pytest.mark.parametrize("variant, resolved", [("commit", True), ("full", False)])
+def test_a_standoff_heard_through_lagging_beacons_lasts_while_the_robot_stands(two_sc, variant, resolved):
+    """Robot 0 waits for a corridor held by robot 2, which waits on 0; 2's beacons name 0 for 1.5 s, then not
+    for 0.5 s (late, lost, or 2's wait flipping to a booking not yet answered), over and over. ``full`` takes
+    each gap for the end of the standoff and starts counting again, so the 2 s never pass; ``commit`` keeps the
+    standoff while robot 0 stands (for its standoff time and a round trip of its delay) and steps aside."""
+    core = build_agent_core(two_sc, two_sc.agents[0], variant=variant)
+    pose = np.array([2.5, 10.5, -math.pi / 2])
+    west = [3.3, 10.5, 1.0, 10.5]  # 2's path ahead, through robot 0
+    for k in range(100):
+        t = round(0.1 * k, 1)
+        names = [0] if k % 20 < 15 else []
+        b2 = Beacon(2, k + 1, t, 3.3, 10.5, math.pi, 0.0, 0.0, 0.3, DRIVING, names, west)
+        core.neighbours.hear([b2], t)
+        nb = core._around(t, pose)
+        core._check_standoff(t, pose, nb, WaitKind.CORRIDOR, (2,) if names else ())
+        if core.resolver.backing_off:
+            break
+    assert core.resolver.backing_off is resolved
+    if resolved:
+        assert 2.0 <= t <= 4.0  # once it has lasted its standoff time, counted across the gaps

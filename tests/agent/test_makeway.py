@@ -203,3 +203,21 @@ def test_the_route_to_a_spot_asked_again_is_the_one_searched_afresh():
     assert not np.array_equal(answers[2][-1], answers[3][-1])  # the moved neighbour changes the spot
     answers[0][0, 0] = 99.0  # an answer is the caller's: changing it changes no later answer
     assert np.array_equal(mw.route_to_spot(*questions[1]), fresh[1])
+
+
+def test_a_route_to_a_spot_asked_within_a_region_stays_in_it():
+    """A robot in a standoff steps aside only where its controller lets it drive (variant commit passes its
+    relaxed cell): the route, the spot included, stays inside the region, or there is none. In a 1 m corridor
+    with the asker behind, the nearest spot is in the room beyond its end; a region that holds the way there
+    gives the same route, one that stops short of the room gives none."""
+    from voronav.agent.bvc import HalfPlanes
+
+    mw = MakeWay(0, R, (0.0, 0.0), corridor_clearance, MakeWayParams())
+    aim = [x for k in range(1, 13) for x in (-2.0 + 0.5 * k, 0.0)]
+    b = asker(-1.0, 0.0, aim=aim)
+    free = mw.route_to_spot(np.array([0.0, 0.0]), [b], neighbours_of(b))
+    assert free is not None and free[-1][0] > 3.0  # out of the corridor
+    wide = HalfPlanes(np.array([[1.0, 0.0]]), np.array([float(free[:, 0].max()) + 1.0]))
+    assert np.array_equal(mw.route_to_spot(np.array([0.0, 0.0]), [b], neighbours_of(b), wide), free)
+    short = HalfPlanes(np.array([[1.0, 0.0]]), np.array([2.0]))  # its cell ends before the corridor does
+    assert mw.route_to_spot(np.array([0.0, 0.0]), [b], neighbours_of(b), short) is None
