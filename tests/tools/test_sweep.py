@@ -224,25 +224,29 @@ def test_animation_and_paths_picture(tmp_path, capsys):
     assert main(["animate", str(mcap), "-o", str(tmp_path / "a.avi")]) == 2
 
 
-def _books_corridors(variant: str) -> bool:
+def _layer(variant: str) -> str:
+    """The layer of the method a study's row was re-made for: committed runs (`commit` and its ablations),
+    corridors (`full`), or neither (the rest)."""
     from voronav.agent.variant import VariantFlags
 
-    return VariantFlags.of(variant).corridors
+    flags = VariantFlags.of(variant)
+    return "commit" if flags.commit else "corridors" if flags.corridors else "cell"
 
 
-def _versions_by_layer(rows) -> tuple[dict, dict]:
-    """The code versions that made a study's rows of variants that book corridors, and of those that do not."""
+def _versions_by_layer(rows) -> dict[str, dict]:
+    """The code versions that made a study's rows, per :func:`_layer` (a change to one layer re-makes its rows
+    only)."""
     from voronav.world.provenance import versions_of
 
-    return (versions_of([r for r in rows if _books_corridors(r["variant"])]),
-            versions_of([r for r in rows if not _books_corridors(r["variant"])]))
+    layers = sorted({_layer(r["variant"]) for r in rows})
+    return {layer: versions_of([r for r in rows if _layer(r["variant"]) == layer]) for layer in layers}
 
 
 def test_the_lag_study_table_is_the_committed_sweep():
     """docs/lag-study.md's table is `voronav summary --markdown` of docs/lag-sweep.csv, cell for cell: every
-    variant of the study and the baselines, every cell of the grid. The rows of the variants that book corridors
-    (`full`, `commit`) were made by one code version and the others' by one (a change to the corridor layer
-    re-makes only the first; the re-runs below check that today's code makes both), and the doc names both."""
+    variant of the study and the baselines, every cell of the grid. The rows of each layer (`commit`; `full`;
+    the variants that book no corridor) were made by one code version each (a change to one layer re-makes its
+    rows only; the re-runs below check that today's code makes every layer's), and the doc names each."""
     from voronav.tools.sweep import markdown_table
 
     repo = Path(__file__).resolve().parents[2]
@@ -250,10 +254,11 @@ def test_the_lag_study_table_is_the_committed_sweep():
     rows = read_rows(repo / "docs" / "lag-sweep.csv")
     assert len(rows) == 315  # 7 variants x 5 delays x 3 losses x 3 seeds
     assert {r["variant"] for r in rows} == {"commit", "full", "congestion", "bvc-lag", "bvc", "orca", "independent"}
-    booking, other = _versions_by_layer(rows)
-    assert len(booking) == 1 and len(other) == 1 and "unknown" not in booking and "unknown" not in other
-    for version in (*booking, *other):
-        assert f"`{version}`" in doc, version
+    layers = _versions_by_layer(rows)
+    assert set(layers) == {"commit", "corridors", "cell"}
+    for versions in layers.values():
+        assert len(versions) == 1 and "unknown" not in versions, layers
+        assert f"`{next(iter(versions))}`" in doc, versions
     table = markdown_table(rows)
     assert table.splitlines()[0] == "| variant | loss | 0 ms | 100 ms | 200 ms | 500 ms | 1000 ms |"
     assert table in doc
@@ -261,23 +266,24 @@ def test_the_lag_study_table_is_the_committed_sweep():
 
 def test_every_csv_of_the_lag_study_is_one_code_version_whose_cells_the_doc_quotes():
     """Each of the study's other grids (channels, jitter, ablations, env2, the MovingAI map) has its rows of
-    variants that book corridors made by the main table's version of them, and its other rows (jitter's
-    `bvc-lag`) by one version docs/lag-study.md names (the main table's baselines' code with loops compiled to
-    the same bits; that both make the same runs is what the re-runs below check). docs/lag-study.md's env2 and
-    ablation cells (SR, makespan: means over seeds) are theirs."""
+    `commit` (and its ablations) and of `full` made by the main table's version of that layer, and its other
+    rows (jitter's `bvc-lag`) by one version docs/lag-study.md names (the main table's baselines' code with
+    loops compiled to the same bits; that both make the same runs is what the re-runs below check).
+    docs/lag-study.md's env2 and ablation cells (SR, makespan: means over seeds) are theirs."""
     from statistics import mean
 
     repo = Path(__file__).resolve().parents[2]
     doc = (repo / "docs" / "lag-study.md").read_text()
-    main_booking, _ = _versions_by_layer(read_rows(repo / "docs" / "lag-sweep.csv"))
+    main = _versions_by_layer(read_rows(repo / "docs" / "lag-sweep.csv"))
     for name in ("channels", "jitter", "ablation", "env2", "movingai"):
         rows = read_rows(repo / "docs" / f"lag-{name}.csv")
-        booking, other = _versions_by_layer(rows)
-        assert booking == {next(iter(main_booking)): len([r for r in rows if _books_corridors(r["variant"])])}, \
-            (name, booking)
-        assert len(other) <= 1 and "unknown" not in other, (name, other)
-        for version in other:
-            assert f"`{version}`" in doc, (name, version)
+        for layer, versions in _versions_by_layer(rows).items():
+            if layer == "cell":
+                assert len(versions) == 1 and "unknown" not in versions, (name, versions)
+                assert f"`{next(iter(versions))}`" in doc, (name, versions)
+            else:
+                assert versions == {next(iter(main[layer])): len([r for r in rows if _layer(r["variant"]) == layer])}, \
+                    (name, layer, versions)
         if name in ("ablation", "env2"):
             cells: dict = {}
             for r in rows:
@@ -314,14 +320,13 @@ def _rerun_exactly(tmp_path, row: dict) -> None:
     ("congestion", 200.0, 0.3, 2),
 ])
 def test_a_committed_lag_study_row_comes_out_the_same_with_todays_code(tmp_path, variant, delay, loss, seed):
-    """docs/lag-sweep.csv was made by two versions of the code (its rows say which: one for the variants that
-    book corridors, one for the rest); re-running a few of its rows, of both, with today's code gives every
+    """docs/lag-sweep.csv was made by three versions of the code (its rows say which: one per layer, `commit`,
+    `full`, the rest); re-running a few of its rows, of each, with today's code gives every
     metric exactly. When this fails the study is stale: re-make it (`voronav sweep`, see docs/lag-study.md)
     rather than editing the expectation."""
     repo = Path(__file__).resolve().parents[2]
     rows = read_rows(repo / "docs" / "lag-sweep.csv")
-    booking, other = _versions_by_layer(rows)
-    assert len(booking) == 1 and len(other) == 1 and "unknown" not in booking and "unknown" not in other
+    assert all(len(versions) == 1 for versions in _versions_by_layer(rows).values())
     _rerun_exactly(tmp_path, next(r for r in rows if r["variant"] == variant and r["beacon_delay_ms"] == delay
                                   and r["loss"] == loss and r["seed"] == seed))
 
