@@ -431,13 +431,17 @@ def test_a_terminals_ctrl_c_while_the_workers_start_breaks_no_pool(tmp_path):
 
     from tests.e2e.conftest import interrupt, wait_for_children
 
+    # a signal that comes while the sweep submits is not seen (collect_runs ignores it there) and is sent again
+    # 3 s later; runs of 3 robots take under 2 s, so 6 seeds could all be made by then (it happened, once)
+    SEEDS = 24  # noqa: N806
     out = tmp_path / "g.csv"
     cmd = [sys.executable, "-m", "voronav", "sweep", "--env", "env1", "--agents", "3", "--variants", "full",
-           "--delay", "0", "--seeds", "0,1,2,3,4,5", "--jobs", "2", "--no-mcap", "--quiet", "-o", str(out)]
+           "--delay", "0", "--seeds", ",".join(map(str, range(SEEDS))), "--jobs", "2", "--no-mcap", "--quiet", "-o",
+           str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     wait_for_children(proc, 2, 60)  # the workers are spawned: they are importing now
     _, err = interrupt(proc, 300, until="finishing the", group=True)  # the test's own group is apart
     assert proc.returncode == 130, err
     assert "BrokenProcessPool" not in err and "finishing the" in err
     rows = read_rows(out)
-    assert 1 <= len(rows) < 6 and all(r["success_rate"] == 1.0 for r in rows)
+    assert 1 <= len(rows) < SEEDS and all(r["success_rate"] == 1.0 for r in rows)
