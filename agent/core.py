@@ -186,7 +186,7 @@ class AgentCore:
         # whose beacons name it in turn (a standoff), since when and where it stood then
         self._held_by: tuple[float, tuple[int, ...]] = (-math.inf, ())
         self._standoff: dict[int, tuple[float, float, float]] = {}
-        # variant commit: the robots that held it back, when last, since it stood at (x, y) (see _held_lately)
+        # variant commit: where it stands and, since it stood there, when each robot last held it back (_lately)
         self._held_lately: tuple[float, float, dict[int, float]] = (math.nan, math.nan, {})
         self._asker_seen: dict[int, float] = {}  # variant commit: when each standoff's asker last named it
         self._aim_memo: tuple | None = None  # (path, progress, its aim points): see _aim_ahead
@@ -364,7 +364,9 @@ class AgentCore:
         asker's path (:meth:`_step_aside`): the one waiting for a corridor or a mouth queue (the other holds the
         corridor, or is ahead, and cannot move for it); of two held back by cells the higher id, and the lower id
         when the standoff lasts ``standoff_escalate`` times as long (the other found no way clear of its
-        path)."""
+        path). Variant commit (its neighbours heard through lag): the standoff outlives the beacons that show it
+        while the robot stands (:meth:`_lately`, :meth:`_standoff_grace`), and a back-off or a step aside must
+        stay inside the cell its controller drives in (:meth:`_drivable`)."""
         p = self.cfg.deadlock
         lately = self.commitment is not None and wait is not WaitKind.NONE and not self.resolver.backing_off
         if (wait is WaitKind.NONE or not wait_on or self.resolver.backing_off) and not lately:

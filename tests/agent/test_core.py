@@ -307,7 +307,9 @@ def test_a_standoff_backs_off_along_the_trail_just_clear_of_the_others_path():
     assert not res.back_off(20.0, at, head_on, 0.3) and not res.backing_off
 
 
-def test_a_standoff_does_not_back_into_a_follower():
+def _standing_at_the_end_of_a_trail():
+    """A resolver that drove west along y = 0 from x = 3 to 0.3 (its trail), a neighbour at (0, -0.6) whose path
+    goes north through it: (the resolver, the robot's pose, the neighbour's position and path ahead)."""
     tr = PathTracker()
     tr.set_path(_line_path(3, 0, -2, 0))
     res = DeadlockResolver(5, 0.3, DeadlockParams(stuck_time=100.0))
@@ -315,8 +317,11 @@ def test_a_standoff_does_not_back_into_a_follower():
     for k, x in enumerate(np.arange(3.0, 0.29, -0.05)):
         res.resolve(0.1 * k, np.array([x, 0.0, math.pi]), "cell", nb, False, tr, np.array([x - 0.5, 0.0]),
                     replan=lambda: False, retarget=lambda: None)
-    here = np.array([0.3, 0.0, math.pi])
-    north = np.array([[0.0, -0.6], [0.0, 0.0], [0.0, 3.0]])
+    return res, np.array([0.3, 0.0, math.pi]), np.array([[0.0, -0.6], [0.0, 0.0], [0.0, 3.0]])
+
+
+def test_a_standoff_does_not_back_into_a_follower():
+    res, here, north = _standing_at_the_end_of_a_trail()
     follower = np.array([[1.0, 0.0]])  # 0.7 m behind it on its trail
     assert not res.back_off(10.0, here, north, 0.3, follower, np.array([0.3])) and not res.backing_off
     far = np.array([[1.0, 2.0]])  # a robot off the trail does not stop it
@@ -326,15 +331,7 @@ def test_a_standoff_does_not_back_into_a_follower():
 def test_a_back_off_the_cell_would_not_let_the_robot_drive_is_not_started():
     """Given the region the controller keeps the robot in (its relaxed cell), a back-off whose trail leaves it is
     refused, so the standoff's other robot gets its turn; one inside it is started as before."""
-    tr = PathTracker()
-    tr.set_path(_line_path(3, 0, -2, 0))
-    res = DeadlockResolver(5, 0.3, DeadlockParams(stuck_time=100.0))
-    nb = Neighbours.moving([[0.0, -0.6]], [[0.0, 0.0]], [0.3])
-    for k, x in enumerate(np.arange(3.0, 0.29, -0.05)):
-        res.resolve(0.1 * k, np.array([x, 0.0, math.pi]), "cell", nb, False, tr, np.array([x - 0.5, 0.0]),
-                    replan=lambda: False, retarget=lambda: None)
-    here = np.array([0.3, 0.0, math.pi])
-    north = np.array([[0.0, -0.6], [0.0, 0.0], [0.0, 3.0]])
+    res, here, north = _standing_at_the_end_of_a_trail()
     behind_plane = HalfPlanes(np.array([[1.0, 0.0]]), np.array([0.5]))  # x <= 0.5: a robot behind it
     assert not res.back_off(10.0, here, north, 0.3, within=behind_plane) and not res.backing_off
     roomy = HalfPlanes(np.array([[1.0, 0.0]]), np.array([2.0]))
