@@ -183,12 +183,12 @@ class AgentCore:
         self.arrived = False
         self._asking: tuple[float, tuple[int, ...]] = (-math.inf, ())  # when it last waited on robots, on whom
         # the driving robots that held it back last tick (its beacon names them too, with its aim) and, of those
-        # whose beacons name it in turn (a standoff), since when and where it stood then
+        # whose beacons name it in turn (a standoff), since when and where it stood then, and when the asker last
+        # named it (variant commit keeps a standoff a while after: _check_standoff)
         self._held_by: tuple[float, tuple[int, ...]] = (-math.inf, ())
-        self._standoff: dict[int, tuple[float, float, float]] = {}
+        self._standoff: dict[int, tuple[float, float, float, float]] = {}
         # variant commit: where it stands and, since it stood there, when each robot last held it back (_lately)
         self._held_lately: tuple[float, float, dict[int, float]] = (math.nan, math.nan, {})
-        self._asker_seen: dict[int, float] = {}  # variant commit: when each standoff's asker last named it
         self._aim_memo: tuple | None = None  # (path, progress, its aim points): see _aim_ahead
         self.last_cell: HalfPlanes | None = None  # the Buffered Voronoi Cell of the last tick (telemetry)
         self._sweeps: list | None = None  # variant commit: where each neighbour can be now (commit.swept)
@@ -378,29 +378,28 @@ class AgentCore:
         if lately:
             held = self._lately(t, pose, held, still)
         self._held_by = (t, held)
-        found: dict[int, tuple[float, float, float]] = {}
+        found: dict[int, tuple[float, float, float, float]] = {}
         for rid in self._askers(held, still):
-            since, x0, y0 = self._standoff.get(rid, (t, float(pose[0]), float(pose[1])))
-            if math.hypot(pose[0] - x0, pose[1] - y0) > self.cfg.deadlock.stuck_progress:
+            since, x0, y0, _ = self._standoff.get(rid, (t, float(pose[0]), float(pose[1]), t))
+            if math.hypot(pose[0] - x0, pose[1] - y0) > p.stuck_progress:
                 since, x0, y0 = t, float(pose[0]), float(pose[1])
-            found[rid] = (since, x0, y0)
+            found[rid] = (since, x0, y0, t)
         if lately:  # a standoff heard through lagging beacons comes and goes: it lasts while the robot stands
             grace = self._standoff_grace()
-            seen = {r: t for r in found}
-            for rid, (since, x0, y0) in self._standoff.items():
-                last = self._asker_seen.get(rid, since)
-                if rid not in found and rid in still and t - last <= grace and \
-                        math.hypot(pose[0] - x0, pose[1] - y0) <= self.cfg.deadlock.stuck_progress:
-                    found[rid], seen[rid] = (since, x0, y0), last
-            self._asker_seen = seen
+            for rid, (since, x0, y0, named) in self._standoff.items():
+                if rid not in found and rid in still and t - named <= grace and \
+                        math.hypot(pose[0] - x0, pose[1] - y0) <= p.stuck_progress:
+                    found[rid] = (since, x0, y0, named)
         self._standoff = found
-        within = self._drivable(pose) if lately else None
-        for rid, (since, _, _) in sorted(found.items()):
+        within: HalfPlanes | None = None
+        for rid, (since, _, _, _) in sorted(found.items()):
             if t - since < p.standoff_time or still[rid] < p.standoff_time:
                 continue
             b = self.neighbours.beacons[rid]
             if wait is WaitKind.CELL and self.id < rid and t - since < p.standoff_escalate * p.standoff_time:
                 continue
+            if lately and within is None:  # only once a robot is to act: the region it may make way in
+                within = self._drivable(pose)
             rest = nb.ids != rid
             if self.resolver.back_off(t, pose, beacon_path(b), b.radius, nb.p[rest], nb.r[rest], within) or \
                     self._step_aside(t, pose, b, nb, within):

@@ -259,6 +259,17 @@ class CorridorClient:
                 del self.bookings[cid]
         return out
 
+    def _lease_end(self, t: float, corridor: int, t_entry: float, t_exit: float, reaches: Reaches | None) -> float:
+        """The end of the lease to ask for, the path's exit ``t_exit`` s from now (asked only on the ticks that book
+        or extend: ``reaches`` is a geometry query). Committed (``reaches``): the robot enters no sooner than its
+        run lets it and leaves the corridor's length later; the booking still starts at the path's (full-speed)
+        entry, so it only grows."""
+        if reaches is not None:
+            at = reaches(corridor)
+            if at is not None and at - t > t_entry:
+                t_exit += at - t - t_entry
+        return t + t_exit * self.params.slack + self.params.margin
+
     def _book_crossing(self, t: float, path: Path, progress: int, xy: tuple[float, float], cr: Crossing,
                        to_chain: float, out: ClientOutput, reaches: Reaches | None = None) -> None:
         """Book, resend, extend, hand over or re-book one corridor of a chain (see :meth:`update`)."""
@@ -266,17 +277,6 @@ class CorridorClient:
         to_entry = float(path.s[cr.entry_index] - path.s[min(progress, path.s.size - 1)])
         t_entry = max(0.0, float(path.t[cr.entry_index] - path.t[progress]))
         t_exit = max(t_entry, float(path.t[cr.exit_index] - path.t[progress]))
-
-        def lease_end() -> float:
-            """The end to ask for (only on the ticks that book or extend: ``reaches`` is a geometry query)."""
-            exit_ = t_exit
-            if reaches is not None:
-                # committed: the robot enters no sooner than its run lets it, and leaves the corridor's length
-                # later; the booking still starts at the path's (full-speed) entry, so it only grows
-                at = reaches(cr.corridor)
-                if at is not None and at - t > t_entry:
-                    exit_ += at - t - t_entry
-            return t + exit_ * p.slack + p.margin
 
         b = self.bookings.get(cr.corridor)
         if b is not None and b.state == BookingState.GRANTED and not b.entered and b.end < t:
@@ -299,7 +299,8 @@ class CorridorClient:
         if b is None:
             if to_chain <= p.reserve_distance and cr.corridor not in self.blocked_until \
                     and cr.corridor not in self.handing_over:
-                req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry, lease_end())
+                req = self._request(t, BOOK, cr.corridor, cr.direction, t + t_entry,
+                                    self._lease_end(t, cr.corridor, t_entry, t_exit, reaches))
                 self.bookings[cr.corridor] = _Booking(cr.corridor, cr.direction, req.request_id,
                                                       BookingState.PENDING, t, BOOK, req.start, req.end)
                 out.requests.append(req)
@@ -308,7 +309,8 @@ class CorridorClient:
             out.requests.append(self._request(t, b.op, b.corridor, b.direction, b.start, b.end, b.request_id))
             b.sent_at = t
         elif b.state == BookingState.GRANTED and b.end - t <= p.renew_before and t - b.sent_at >= p.retry_after:
-            req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(lease_end(), t + p.margin))
+            end = self._lease_end(t, cr.corridor, t_entry, t_exit, reaches)
+            req = self._request(t, EXTEND, b.corridor, b.direction, b.start, max(end, t + p.margin))
             b.state, b.request_id, b.sent_at, b.op, b.end = BookingState.PENDING, req.request_id, t, EXTEND, req.end
             b.entered = b.entered or self.corridors[b.corridor].contains(*xy)
             out.requests.append(req)
